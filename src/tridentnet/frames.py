@@ -1,0 +1,86 @@
+"""Frame conventions and the one metre <-> pixel transform (DESIGN §6).
+
+Ego frame: x forward, y left, metres, counter-clockwise yaw (REP-103).
+Semantic crop: S x S pixels at r m/px, ego at the centre, forward up, left to the left:
+    row = floor(S/2 - x/r), col = floor(S/2 - y/r).
+Every renderer, cropper, metric and plot goes through these functions.
+"""
+
+from __future__ import annotations
+
+from typing import TypeVar, overload
+
+import numpy as np
+import torch
+
+ArrayT = TypeVar("ArrayT", np.ndarray, torch.Tensor)
+
+
+def yaw_from_quaternion(q: np.ndarray) -> np.ndarray:
+    """Yaw (rad) of quaternions ``q`` (..., 4) stored as (qx, qy, qz, qw)."""
+    qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+
+
+def quaternion_from_yaw(yaw: np.ndarray | float) -> np.ndarray:
+    """Quaternion (..., 4) as (qx, qy, qz, qw) for a rotation of ``yaw`` about z."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    zeros = np.zeros_like(yaw)
+    return np.stack([zeros, zeros, np.sin(yaw / 2), np.cos(yaw / 2)], axis=-1)
+
+
+def rotation_matrix(theta: np.ndarray | float) -> np.ndarray:
+    """Counter-clockwise 2-D rotation(s): (..., 2, 2)."""
+    theta = np.asarray(theta, dtype=np.float64)
+    c, s = np.cos(theta), np.sin(theta)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+def map_to_ego(points: np.ndarray, origin: np.ndarray, yaw: float) -> np.ndarray:
+    """Map-frame points (N, 2) into the ego frame of a vehicle at ``origin`` (2,) heading ``yaw``."""
+    return (points - origin) @ rotation_matrix(-yaw).T
+
+
+def ego_to_map(points: np.ndarray, origin: np.ndarray, yaw: float) -> np.ndarray:
+    """Inverse of :func:`map_to_ego`."""
+    return points @ rotation_matrix(yaw).T + origin
+
+
+@overload
+def ego_to_pixel(xy: np.ndarray, size: int, resolution: float) -> tuple[np.ndarray, np.ndarray]: ...
+@overload
+def ego_to_pixel(xy: torch.Tensor, size: int, resolution: float) -> tuple[torch.Tensor, torch.Tensor]: ...
+def ego_to_pixel(xy, size, resolution):  # type: ignore[no-untyped-def]
+    """Pixel (row, col) of ego points ``xy`` (..., 2) in an S x S crop; computed in float64.
+
+    Rows/cols outside [0, S) mean the point is outside the crop (see :func:`inside_crop`).
+    """
+    half = size / 2.0
+    if isinstance(xy, torch.Tensor):
+        xy64 = xy.to(torch.float64)
+        rows = torch.floor(half - xy64[..., 0] / resolution).long()
+        cols = torch.floor(half - xy64[..., 1] / resolution).long()
+        return rows, cols
+    xy64 = np.asarray(xy, dtype=np.float64)
+    rows = np.floor(half - xy64[..., 0] / resolution).astype(np.int64)
+    cols = np.floor(half - xy64[..., 1] / resolution).astype(np.int64)
+    return rows, cols
+
+
+def inside_crop(rows: ArrayT, cols: ArrayT, size: int) -> ArrayT:
+    """Boolean mask: which (row, col) fall inside an S x S crop."""
+    return (rows >= 0) & (rows < size) & (cols >= 0) & (cols < size)
+
+
+def pixel_to_ego(rows: np.ndarray, cols: np.ndarray, size: int, resolution: float) -> np.ndarray:
+    """Ego coordinates (..., 2) of pixel centres; the inverse of :func:`ego_to_pixel`."""
+    half = size / 2.0
+    x = (half - np.asarray(rows, dtype=np.float64) - 0.5) * resolution
+    y = (half - np.asarray(cols, dtype=np.float64) - 0.5) * resolution
+    return np.stack([x, y], axis=-1)
+
+
+def crop_pixel_centres(size: int, resolution: float) -> np.ndarray:
+    """Ego coordinates of every pixel centre of an S x S crop: (S, S, 2)."""
+    rows, cols = np.meshgrid(np.arange(size), np.arange(size), indexing="ij")
+    return pixel_to_ego(rows, cols, size, resolution)

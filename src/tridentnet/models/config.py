@@ -1,0 +1,115 @@
+"""Frozen hyperparameter configs of the models; the defaults are the authors' reference (DESIGN §2)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from tridentnet import TridentError
+from tridentnet.config import from_dict, to_dict
+
+ModelName = Literal["tridentnet_v2", "tridentnet"]
+Variant = Literal["pf", "stpf", "stcpf"]
+MODEL_NAMES: tuple[str, ...] = ("tridentnet_v2", "tridentnet")
+VARIANTS: tuple[str, ...] = ("pf", "stpf", "stcpf")
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+@dataclass(frozen=True)
+class ConvEncoderConfig:
+    """Conv stack (no padding, LeakyReLU between convs) + flatten + Linear; used for the semantic crop and
+    for the baseline's rasterized plan."""
+
+    in_channels: int = 3
+    input_size: int = 200  # the image is resized to input_size x input_size first
+    channels: tuple[int, ...] = (32, 48, 64, 64)
+    kernels: tuple[int, ...] = (7, 5, 3, 3)
+    strides: tuple[int, ...] = (2, 2, 2, 2)
+    out_dim: int = 1024
+    shift: float = 0.5  # pixels scaled to [0, 1], minus shift, then normalised
+    mean: tuple[float, ...] = IMAGENET_MEAN
+    std: tuple[float, ...] = IMAGENET_STD
+
+    def feature_size(self) -> int:
+        size = self.input_size
+        for k, s in zip(self.kernels, self.strides, strict=True):
+            size = (size - k) // s + 1
+        if size <= 0:
+            raise TridentError(f"conv stack reduces a {self.input_size}px input to nothing")
+        return size
+
+
+@dataclass(frozen=True)
+class GraphEncoderConfig:
+    """Self-attention over the (P + F) x 3 plan graph, then an MLP (paper Eq. 2)."""
+
+    traversed: int = 20  # P
+    planned: int = 20  # F
+    node_dim: int = 3  # (px, py, feature code)
+    hidden: int = 2400
+    out_dim: int = 1024
+
+    @property
+    def nodes(self) -> int:
+        return self.traversed + self.planned
+
+
+@dataclass(frozen=True)
+class CVAEConfig:
+    """Fusion, 12-mode categorical latent, Bi-LSTM recognition branch and GRU decoder."""
+
+    modes: int = 12
+    horizon: int = 10
+    fusion_hidden: int = 256
+    context_dim: int = 128  # h_m
+    lstm_hidden: int = 32
+    decoder_hidden: int = 128
+    logit_clamp: float = 2.5
+    var_min: float = 0.2
+    var_max: float = 1.0
+    cov_abs_max: float = 0.1
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Paper Eq. 1: -ELBO + MSE, with switches for ablations."""
+
+    ll_clamp: float | None = 6.0  # per-waypoint log-likelihood clamped at this maximum; None = no clamp
+    mse: bool = True  # add the MSE of the most likely posterior mode
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Everything that defines a model; saved with its weights."""
+
+    model: ModelName = "tridentnet_v2"
+    variant: Variant = "stpf"  # node features of the plan graph (TridentNetV2 only)
+    crop_size: int = 400  # semantic crop, pixels
+    resolution: float = 0.2  # semantic crop, m/px
+    semantic: ConvEncoderConfig = field(default_factory=ConvEncoderConfig)
+    graph: GraphEncoderConfig = field(default_factory=GraphEncoderConfig)
+    raster: ConvEncoderConfig = field(default_factory=ConvEncoderConfig)  # TridentNet baseline only
+    raster_size: int = 200  # rasterized plan, pixels
+    raster_resolution: float = 0.5  # rasterized plan, m/px
+    cvae: CVAEConfig = field(default_factory=CVAEConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+
+    def __post_init__(self) -> None:
+        if self.model not in MODEL_NAMES:
+            raise TridentError(f"unknown model {self.model!r}; choose one of {', '.join(MODEL_NAMES)}")
+        if self.variant not in VARIANTS:
+            raise TridentError(f"unknown variant {self.variant!r}; choose one of {', '.join(VARIANTS)}")
+
+    def to_dict(self) -> dict:
+        return to_dict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ModelConfig:
+        return from_dict(cls, data)
+
+    @property
+    def name(self) -> str:
+        """Short human name: 'TridentNetV2-STPF' or 'TridentNet (raster)'."""
+        return f"TridentNetV2-{self.variant.upper()}" if self.model == "tridentnet_v2" else "TridentNet (raster)"

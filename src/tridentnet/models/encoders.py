@@ -1,0 +1,65 @@
+"""Encoders: the conv stack (semantic crop, rasterized plan) and the graph self-attention plan encoder."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from tridentnet.models.config import ConvEncoderConfig, GraphEncoderConfig
+
+
+class ConvEncoder(nn.Module):
+    """uint8 image (B, C, S, S) -> embedding (B, out_dim)."""
+
+    def __init__(self, config: ConvEncoderConfig) -> None:
+        super().__init__()
+        self.config = config
+        layers: list[nn.Module] = []
+        in_ch = config.in_channels
+        for i, (ch, k, s) in enumerate(zip(config.channels, config.kernels, config.strides, strict=True)):
+            if i:
+                layers.append(nn.LeakyReLU())
+            layers.append(nn.Conv2d(in_ch, ch, kernel_size=k, stride=s))
+            in_ch = ch
+        self.convs = nn.Sequential(*layers)
+        side = config.feature_size()
+        self.fc = nn.Linear(in_ch * side * side, config.out_dim)
+        self.register_buffer("mean", torch.tensor(config.mean).view(1, -1, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(config.std).view(1, -1, 1, 1), persistent=False)
+
+    def normalise(self, image: torch.Tensor) -> torch.Tensor:
+        """(B, C, S, S) uint8 or float in [0, 255] -> (B, C, input_size, input_size) normalised float."""
+        x = image.float()
+        if x.shape[-1] != self.config.input_size or x.shape[-2] != self.config.input_size:
+            x = F.interpolate(x, size=(self.config.input_size, self.config.input_size), mode="area")
+        x = x / 255.0 - self.config.shift
+        return (x - self.mean) / self.std
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        x = self.convs(self.normalise(image))  # (B, 64, 11, 11)
+        return F.leaky_relu(self.fc(x.flatten(1)))  # (B, out_dim)
+
+
+class GraphPlanEncoder(nn.Module):
+    """Plan graph (B, P + F, 3) -> embedding (B, out_dim): m + softmax(QK^T / sqrt(C)) V, then an MLP."""
+
+    def __init__(self, config: GraphEncoderConfig) -> None:
+        super().__init__()
+        self.config = config
+        c = config.node_dim
+        self.q = nn.Linear(c, c)
+        self.k = nn.Linear(c, c)
+        self.v = nn.Linear(c, c)
+        self.mlp = nn.Sequential(
+            nn.Linear(config.nodes * c, config.hidden),
+            nn.LeakyReLU(),
+            nn.Linear(config.hidden, config.out_dim),
+            nn.LeakyReLU(),
+        )
+
+    def forward(self, plan: torch.Tensor) -> torch.Tensor:
+        q, k, v = self.q(plan), self.k(plan), self.v(plan)  # (B, N, C)
+        scores = q @ k.transpose(1, 2) / plan.shape[-1] ** 0.5  # (B, N, N)
+        x = F.leaky_relu(plan + scores.softmax(-1) @ v)  # (B, N, C)
+        return self.mlp(x.flatten(1))  # (B, out_dim)

@@ -1,0 +1,46 @@
+"""Semantic classes of the local map (DESIGN §4) and conversion between colour images and class ids."""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+import numpy as np
+
+
+class SemanticClass(IntEnum):
+    UNKNOWN = 0
+    ROAD = 1
+    LANE_MARKING = 2
+    CROSSWALK = 3
+    SIDEWALK = 4
+    VEGETATION = 5
+
+
+# (num_classes, 3) RGB colour of each class id.
+PALETTE = np.array(
+    [(0, 0, 0), (128, 64, 128), (255, 255, 255), (140, 140, 200), (244, 35, 232), (107, 142, 35)],
+    dtype=np.uint8,
+)
+DRIVABLE = (SemanticClass.ROAD, SemanticClass.LANE_MARKING, SemanticClass.CROSSWALK)
+# A waypoint on one of these classes makes a trajectory non-compliant (DAC, paper §IV-B).
+NON_COMPLIANT = (SemanticClass.SIDEWALK, SemanticClass.VEGETATION)
+
+
+def colors_to_ids(image: np.ndarray, channel_order: str = "RGB") -> np.ndarray:
+    """Class ids (H, W) uint8 of a colour image (H, W, 3); each colour maps to the nearest palette colour."""
+    if image.ndim != 3 or image.shape[-1] < 3:
+        raise ValueError(f"expected an (H, W, 3) colour image, got shape {image.shape}")
+    rgb = image[..., :3]
+    if channel_order.upper() == "BGR":
+        rgb = rgb[..., ::-1]
+    packed = (rgb[..., 0].astype(np.int32) << 16) | (rgb[..., 1].astype(np.int32) << 8) | rgb[..., 2]
+    colours, inverse = np.unique(packed.ravel(), return_inverse=True)
+    unique_rgb = np.stack([(colours >> 16) & 255, (colours >> 8) & 255, colours & 255], -1)
+    dist = ((unique_rgb[:, None, :] - PALETTE[None].astype(np.int32)) ** 2).sum(-1)  # (U, C)
+    return dist.argmin(1).astype(np.uint8)[inverse].reshape(packed.shape)
+
+
+def ids_to_colors(ids: np.ndarray, channel_order: str = "RGB") -> np.ndarray:
+    """Colour image (H, W, 3) uint8 of class ids (H, W)."""
+    rgb = PALETTE[ids]
+    return rgb[..., ::-1].copy() if channel_order.upper() == "BGR" else rgb
