@@ -46,6 +46,13 @@ def ego_to_map(points: np.ndarray, origin: np.ndarray, yaw: float) -> np.ndarray
     return points @ rotation_matrix(yaw).T + origin
 
 
+def ego_to_image(xy: np.ndarray, size: int, resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous image coordinates (row, col) of ego points (..., 2); pixel k spans [k, k + 1).
+    :func:`ego_to_pixel` is their floor. For drawing (lines, markers) at sub-pixel precision."""
+    xy64 = np.asarray(xy, dtype=np.float64)
+    return size / 2.0 - xy64[..., 0] / resolution, size / 2.0 - xy64[..., 1] / resolution
+
+
 @overload
 def ego_to_pixel(xy: np.ndarray, size: int, resolution: float) -> tuple[np.ndarray, np.ndarray]: ...
 @overload

@@ -1,0 +1,152 @@
+"""Process a split once into memory-mapped arrays, keyed by a hash of the source files and the config.
+
+A cache folder ``<cache_dir>/<split>-<hash>/`` holds one ``.npy`` per field (read with mmap) and
+``info.json``. It is written to a temporary folder and renamed into place, so a half-built cache is never
+mistaken for a complete one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from tridentnet import TridentError
+from tridentnet.data.config import LoaderConfig
+from tridentnet.data.layout import Segment, read_routed, read_semantic
+from tridentnet.data.meta import DatasetMeta
+from tridentnet.data.scan import SplitScan, scan_segments
+
+CACHE_VERSION = 1
+_CHUNK = 64
+
+
+def default_cache_dir() -> Path:
+    """$TRIDENTNET_CACHE, else $XDG_CACHE_HOME/tridentnet, else ~/.cache/tridentnet."""
+    if os.environ.get("TRIDENTNET_CACHE"):
+        return Path(os.environ["TRIDENTNET_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "tridentnet"
+
+
+def cache_key(segments: list[Segment], meta: DatasetMeta, config: LoaderConfig) -> str:
+    """Hash of every source file's path, size and mtime, the dataset's conventions and the loader config."""
+    digest = hashlib.sha256()
+    header = {"version": CACHE_VERSION, "config": asdict(config), "meta": meta.to_json()}
+    digest.update(json.dumps(header, sort_keys=True).encode())
+    for segment in segments:
+        for folder in ("graphs", "semantic", "routed"):
+            path = segment.path / folder
+            if not path.is_dir():
+                continue
+            for entry in sorted(os.scandir(path), key=lambda e: e.name):
+                stat = entry.stat()
+                digest.update(f"{segment.name}/{folder}/{entry.name}:{stat.st_size}:{stat.st_mtime_ns};".encode())
+    return digest.hexdigest()[:16]
+
+
+def _fill_images(task: tuple[str, str, str, list[int], list[str]]) -> int:
+    """Worker: decode PNGs into rows of an open .npy memmap."""
+    array_path, kind, channel_order, rows, paths = task
+    array = np.load(array_path, mmap_mode="r+")
+    reader = read_semantic if kind == "semantic" else read_routed
+    for row, path in zip(rows, paths, strict=True):
+        image = reader(Path(path), channel_order)
+        if image.shape != array.shape[1:]:
+            raise TridentError(f"{path}: image of shape {image.shape}, the split's first is {array.shape[1:]}")
+        array[row] = image
+    array.flush()
+    return len(rows)
+
+
+def _image_shape(path: Path, kind: str, channel_order: str) -> tuple[int, ...]:
+    reader = read_semantic if kind == "semantic" else read_routed
+    return tuple(reader(path, channel_order).shape)
+
+
+def _write_images(out: Path, kind: str, paths: list[Path], channel_order: str, workers: int, label: str) -> None:
+    shape = (len(paths), *_image_shape(paths[0], kind, channel_order)) if paths else (0, 1, 1)
+    array_path = out / f"{'semantic' if kind == 'semantic' else 'raster'}.npy"
+    np.lib.format.open_memmap(array_path, mode="w+", dtype=np.uint8, shape=shape).flush()
+    tasks = [
+        (str(array_path), kind, channel_order, list(range(i, min(i + _CHUNK, len(paths)))),
+         [str(p) for p in paths[i : i + _CHUNK]])
+        for i in range(0, len(paths), _CHUNK)
+    ]
+    with tqdm(total=len(paths), desc=label, unit="img", disable=None) as bar:
+        if workers <= 1 or len(tasks) <= 1:
+            for task in tasks:
+                bar.update(_fill_images(task))
+        else:
+            with ProcessPoolExecutor(max_workers=workers) as pool:
+                for done in pool.map(_fill_images, tasks):
+                    bar.update(done)
+
+
+def _write_scan(out: Path, scan: SplitScan, config: LoaderConfig) -> None:
+    nodes = config.nodes
+
+    def stack(values: list[np.ndarray], shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+        return np.stack(values).astype(dtype) if values else np.zeros((0, *shape), dtype)
+
+    np.save(out / "target.npy", stack(scan.target, (config.horizon, 2), np.float32))
+    np.save(out / "history.npy", stack(scan.history, (2,), np.float32))
+    np.save(out / "plan_xy.npy", stack(scan.plan_xy, (nodes, 2), np.float32))
+    np.save(out / "plan_flags.npy", stack(scan.plan_flags, (nodes,), np.uint8))
+    np.save(out / "pose.npy", stack(scan.pose, (3,), np.float64))
+
+
+def build_cache(root: Path, split: str, segments: list[Segment], meta: DatasetMeta, config: LoaderConfig,
+                cache_dir: Path, workers: int = 0) -> Path:
+    """The cache folder of a split, built now if it is missing or out of date."""
+    key = cache_key(segments, meta, config)
+    final = Path(cache_dir) / f"{split}-{key}"
+    if (final / "info.json").exists():
+        return final
+    final.parent.mkdir(parents=True, exist_ok=True)
+    scan = scan_segments(segments, meta.conventions, config)
+    workers = workers or min(os.cpu_count() or 1, 8)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{split}-{key}-", dir=final.parent))
+    try:
+        _write_scan(tmp, scan, config)
+        seg_paths = [segments[s] for s in scan.segment]
+        order = meta.conventions.channel_order
+        _write_images(tmp, "semantic", [s.semantic_path(j) for s, j in zip(seg_paths, scan.sample, strict=True)],
+                      order, workers, f"{split}: semantic")
+        if scan.has_routed:
+            _write_images(tmp, "routed", [s.routed_path(j) for s, j in zip(seg_paths, scan.sample, strict=True)],
+                          order, workers, f"{split}: routed")
+        info = {
+            "version": CACHE_VERSION,
+            "source": str(Path(root).resolve()),
+            "split": split,
+            "segments": scan.segments,
+            "segment": scan.segment,
+            "sample": scan.sample,
+            "timestamp": scan.timestamp,
+            "samples": scan.samples,
+            "skipped_slow": scan.skipped_slow,
+            "skipped_short": scan.skipped_short,
+            "has_raster": scan.has_routed,
+            "config": asdict(config),
+            "meta": meta.to_json(),
+        }
+        (tmp / "info.json").write_text(json.dumps(info))
+        try:
+            os.replace(tmp, final)
+        except OSError:  # another process finished the same cache first
+            if not (final / "info.json").exists():
+                raise
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return final
