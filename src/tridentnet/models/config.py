@@ -48,6 +48,10 @@ class GraphEncoderConfig:
     traversed: int = 20  # P
     planned: int = 20  # F
     node_dim: int = 3  # (px, py, feature code)
+    # Node positions are divided by this many metres before the encoder. The reference feeds raw metres
+    # (position_scale=1); at 10 the attention and the MLP start unsaturated and training converges far faster
+    # (docs/decisions.md). Same parameters either way.
+    position_scale: float = 10.0
     hidden: int = 2400
     out_dim: int = 1024
 
@@ -70,6 +74,9 @@ class CVAEConfig:
     var_min: float = 0.2
     var_max: float = 1.0
     cov_abs_max: float = 0.1
+    # False: each step's mean is Linear(h_t) (the reference). True: mean_t = mean_{t-1} + Linear(h_t), which
+    # needs weights 10x smaller for a 30 m horizon and trains much faster; same parameter count.
+    increments: bool = False
 
 
 @dataclass(frozen=True)

@@ -76,7 +76,7 @@ class TrajectoryCVAE(nn.Module):
         means, covs = [], []
         for _ in range(cfg.horizon):
             state = self.decoder(torch.cat([zh, previous], -1), state)
-            mean = self.mean_head(state)  # (B*K, 2)
+            mean = self.mean_head(state) + (previous if cfg.increments else 0.0)  # (B*K, 2)
             raw = self.cov_head(state)  # (B*K, 3): sigma_x^2, sigma_xy, sigma_y^2
             var_x = raw[:, 0].clamp(cfg.var_min, cfg.var_max)
             cov_xy = raw[:, 1].clamp(-cfg.cov_abs_max, cfg.cov_abs_max)

@@ -59,6 +59,9 @@ class GraphPlanEncoder(nn.Module):
         )
 
     def forward(self, plan: torch.Tensor) -> torch.Tensor:
+        scale = plan.new_ones(plan.shape[-1])
+        scale[:2] = 1.0 / self.config.position_scale
+        plan = plan * scale  # (B, N, C): positions in units of position_scale metres, codes unchanged
         q, k, v = self.q(plan), self.k(plan), self.v(plan)  # (B, N, C)
         scores = q @ k.transpose(1, 2) / plan.shape[-1] ** 0.5  # (B, N, N)
         x = F.leaky_relu(plan + scores.softmax(-1) @ v)  # (B, N, C)

@@ -1,0 +1,166 @@
+"""The ``tridentnet`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import NoReturn
+
+from tridentnet import TridentError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:  # one line, not a usage block
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return value
+
+
+def cmd_params(args: argparse.Namespace) -> None:
+    from tridentnet.models import ModelConfig, build_model, count_parameters
+
+    counts = {name: count_parameters(build_model(ModelConfig(model=name, variant=args.variant)))  # type: ignore[arg-type]
+              for name in ("tridentnet_v2", "tridentnet")}
+    if args.json:
+        print(json.dumps(counts))
+    else:
+        for name, n in counts.items():
+            print(f"{name:<14} {n:>12,d} parameters")
+
+
+def cmd_dataset_info(args: argparse.Namespace) -> None:
+    from tridentnet.data.info import dataset_info, format_info
+
+    info = dataset_info(Path(args.dir))
+    print(json.dumps(info, indent=2) if args.json else format_info(info))
+
+
+def cmd_dataset_fixture(args: argparse.Namespace) -> None:
+    from tridentnet.data.fixture import FixtureConfig, write_fixture
+
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()):
+        raise TridentError(f"{out}: exists and is not empty; choose a new folder")
+    config = FixtureConfig(splits={"train": args.train_segments, "test": args.test_segments}, seed=args.seed,
+                           wander=args.wander)
+    frames = write_fixture(out, config)
+    print(f"wrote {out}: " + ", ".join(f"{split} {n} frames" for split, n in frames.items()))
+
+
+def cmd_train(args: argparse.Namespace) -> None:
+    from tridentnet.models import ModelConfig
+    from tridentnet.models.config import LossConfig
+    from tridentnet.training.module import OptimConfig
+    from tridentnet.training.train import TrainConfig, train
+
+    model = ModelConfig(model=args.model, variant=args.variant,
+                        loss=LossConfig(ll_clamp=None if args.no_ll_clamp else 6.0, mse=not args.no_mse))
+    config = TrainConfig(
+        epochs=args.epochs, batch_size=args.batch_size, seed=args.seed, checkpoint_every=args.checkpoint_every,
+        num_workers=args.num_workers, accelerator=args.accelerator, devices=args.devices,
+        num_nodes=args.num_nodes, strategy=args.strategy, precision=args.precision,
+        limit_train_batches=args.limit_train_batches, limit_val_batches=args.limit_val_batches,
+    )
+    default_out = f"runs/{args.model}-{args.variant}" if args.model == "tridentnet_v2" else f"runs/{args.model}"
+    out = Path(args.out or default_out)
+    summary = train(Path(args.data), out, model, OptimConfig(lr=args.lr), config,
+                    cache_dir=Path(args.cache_dir) if args.cache_dir else None,
+                    resume=Path(args.resume) if args.resume else None)
+    print(f"best checkpoint: {summary['best_checkpoint']}")
+
+
+def cmd_evaluate(args: argparse.Namespace) -> None:
+    from tridentnet.training.evaluate import OUR_COLUMNS, PAPER_COLUMNS, evaluate, format_table, write_json
+
+    report = evaluate(Path(args.checkpoint), Path(args.data), split=args.split, batch_size=args.batch_size,
+                      device=args.device, cache_dir=Path(args.cache_dir) if args.cache_dir else None)
+    print(f"{report['split']}: {report['samples']} samples of {report['data']}")
+    print(format_table(report["results"], PAPER_COLUMNS))
+    print()
+    print(format_table(report["results"], OUR_COLUMNS))
+    if args.json:
+        write_json(Path(args.json), report)
+        print(f"wrote {args.json}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="tridentnet", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("params", help="parameter counts of the default models")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--variant", default="stpf", choices=("pf", "stpf", "stcpf"))
+    p.set_defaults(func=cmd_params)
+
+    dataset = sub.add_parser("dataset", help="inspect or write datasets")
+    dsub = dataset.add_subparsers(dest="dataset_command", required=True, parser_class=_Parser)
+    p = dsub.add_parser("info", help="splits, segments, samples and skipped samples of a dataset")
+    p.add_argument("dir")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_dataset_info)
+    p = dsub.add_parser("fixture", help="write the small synthetic junction dataset (tests, demo)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--train-segments", type=_positive_int, default=9)
+    p.add_argument("--test-segments", type=_positive_int, default=6)
+    p.add_argument("--wander", type=float, default=0.3, help="lateral wander amplitude, metres")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_dataset_fixture)
+
+    p = sub.add_parser("train", help="train TridentNetV2 or the TridentNet baseline")
+    p.add_argument("--data", required=True, help="dataset root (<split>/<segment>/graphs, semantic[, routed])")
+    p.add_argument("--model", default="tridentnet_v2", choices=("tridentnet_v2", "tridentnet"))
+    p.add_argument("--variant", default="stpf", choices=("pf", "stpf", "stcpf"))
+    p.add_argument("--out", help="run folder (default runs/<model>-<variant>)")
+    p.add_argument("--epochs", type=_positive_int, default=35)
+    p.add_argument("--batch-size", type=_positive_int, default=32)
+    p.add_argument("--lr", type=float, default=9e-4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--checkpoint-every", type=_positive_int, default=5, help="epochs between checkpoints")
+    p.add_argument("--resume", help="checkpoint to resume from (e.g. RUN/checkpoints/last.ckpt)")
+    p.add_argument("--accelerator", default="auto", help="cpu, gpu, auto, ...")
+    p.add_argument("--devices", default="auto", help="auto, a count, or a list such as 0,1")
+    p.add_argument("--num-nodes", type=_positive_int, default=1)
+    p.add_argument("--strategy", default="auto", help="auto, ddp, ddp_spawn, ...")
+    p.add_argument("--precision", default="32-true", help="32-true, bf16-mixed, 16-mixed, ...")
+    p.add_argument("--num-workers", type=int, default=0, help="data loader worker processes")
+    p.add_argument("--cache-dir", help="processed-dataset cache (default ~/.cache/tridentnet)")
+    p.add_argument("--limit-train-batches", type=float, default=1.0)
+    p.add_argument("--limit-val-batches", type=float, default=1.0)
+    p.add_argument("--no-mse", action="store_true", help="ablation: drop the MSE term of the loss")
+    p.add_argument("--no-ll-clamp", action="store_true", help="ablation: do not clamp the log-likelihood")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="the paper's metrics for a checkpoint on a dataset split")
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--data", required=True)
+    p.add_argument("--split", default="test")
+    p.add_argument("--json", help="also write the results to this JSON file")
+    p.add_argument("--batch-size", type=_positive_int, default=64)
+    p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
+    p.add_argument("--cache-dir")
+    p.set_defaults(func=cmd_evaluate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except TridentError as err:
+        print(f"tridentnet: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("tridentnet: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

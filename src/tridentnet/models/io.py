@@ -1,0 +1,37 @@
+"""Weights with their config in one safetensors file: for export, the runtime and sharing."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import load_file, save_file
+
+from tridentnet import TridentError
+from tridentnet.models.config import ModelConfig
+from tridentnet.models.networks import TrajectoryGenerator, build_model
+
+
+def save_model(model: TrajectoryGenerator, path: str | Path) -> None:
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    save_file(tensors, str(tmp), metadata={"tridentnet_config": json.dumps(model.config.to_dict())})
+    tmp.replace(path)
+
+
+def load_model(path: str | Path) -> TrajectoryGenerator:
+    path = Path(path)
+    try:
+
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+        tensors = load_file(str(path))
+    except (OSError, SafetensorError) as err:
+        raise TridentError(f"{path}: not a readable safetensors file ({err})") from err
+    if "tridentnet_config" not in meta:
+        raise TridentError(f"{path}: no tridentnet config in its metadata")
+    model = build_model(ModelConfig.from_dict(json.loads(meta["tridentnet_config"])))
+    model.load_state_dict(tensors)
+    return model.eval()

@@ -1,0 +1,90 @@
+"""The LightningModule: trains a trajectory generator with the CVAE loss and validates it with the metrics."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import torch
+
+from tridentnet import TridentError
+from tridentnet.config import from_dict, to_dict
+from tridentnet.data.config import LoaderConfig
+from tridentnet.metrics import TrajectoryMetrics
+from tridentnet.models import ModelConfig, TrajectoryGenerator, build_model
+
+CHECKPOINT_KIND = "tridentnet"
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    lr: float = 9e-4  # Adam, as the authors
+    weight_decay: float = 0.0
+
+
+class TrajectoryModule(L.LightningModule):
+    def __init__(self, model: dict[str, Any], optim: dict[str, Any] | None = None, kind: str = CHECKPOINT_KIND):
+        super().__init__()
+        self.save_hyperparameters()
+        self.model_config = ModelConfig.from_dict(model)
+        self.optim_config = from_dict(OptimConfig, optim or {})
+        self.net: TrajectoryGenerator = build_model(self.model_config)
+        self.val_metrics = TrajectoryMetrics(self.model_config.resolution)
+
+    @classmethod
+    def create(cls, model: ModelConfig, optim: OptimConfig | None = None) -> TrajectoryModule:
+        return cls(model=model.to_dict(), optim=to_dict(optim or OptimConfig()))
+
+    def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
+        out = self.net(batch)
+        size = batch["target"].shape[0]
+        self.log("train/loss", out["loss"], prog_bar=True, on_step=True, on_epoch=True, batch_size=size)
+        self.log_dict({f"train/{k}": v for k, v in out.items() if k != "loss"}, on_step=True, on_epoch=True,
+                      batch_size=size)
+        return out["loss"]
+
+    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+        out = self.net(batch)
+        self.log("val/loss", out["loss"], sync_dist=True, batch_size=batch["target"].shape[0])
+        gen = self.net.generate(batch)
+        self.val_metrics.update(gen.trajectory, batch["target"], batch["semantic"], gen.means, gen.covariances,
+                                gen.probabilities)
+
+    def on_validation_epoch_end(self) -> None:
+        values = self.val_metrics.compute()  # summed across processes
+        self.val_metrics.reset()
+        self.log_dict({f"val/{k}": v for k, v in values.items()}, prog_bar=False)
+        self.log("val/ade", values["ade_full"], prog_bar=True)
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        return torch.optim.Adam(self.parameters(), lr=self.optim_config.lr,
+                                weight_decay=self.optim_config.weight_decay)
+
+
+def loader_for(model: ModelConfig, base: LoaderConfig | None = None) -> LoaderConfig:
+    """The loader config whose horizon and plan sizes are the model's (the model config is their owner)."""
+    return dataclasses.replace(base or LoaderConfig(), horizon=model.cvae.horizon,
+                               traversed=model.graph.traversed, planned=model.graph.planned)
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> TrajectoryModule:
+    """A trained module from a Lightning checkpoint; a clear error for anything else."""
+    path = Path(path)
+    if not path.is_file():
+        raise TridentError(f"{path}: no such checkpoint")
+    try:
+        raw = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # noqa: BLE001 - any unreadable file is the user's to fix
+        raise TridentError(f"{path}: not a readable checkpoint ({type(err).__name__})") from err
+    hparams = raw.get("hyper_parameters", {}) if isinstance(raw, dict) else {}
+    if hparams.get("kind") != CHECKPOINT_KIND or "state_dict" not in raw:
+        raise TridentError(f"{path}: not a tridentnet checkpoint")
+    module = TrajectoryModule(model=hparams["model"], optim=hparams.get("optim"))
+    try:
+        module.load_state_dict(raw["state_dict"])
+    except RuntimeError as err:
+        raise TridentError(f"{path}: weights do not match the model its config describes ({err})") from err
+    return module.to(map_location).eval()

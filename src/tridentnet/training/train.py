@@ -1,0 +1,114 @@
+"""``tridentnet train``: Lightning training on one CPU, one GPU, or DDP across GPUs and nodes."""
+
+from __future__ import annotations
+
+import json
+import logging
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.loggers import CSVLogger, Logger
+
+from tridentnet import TridentError
+from tridentnet.data.config import LoaderConfig
+from tridentnet.data.dataset import TrajectoryDataModule
+from tridentnet.models import ModelConfig
+from tridentnet.models.io import save_model
+from tridentnet.training.module import OptimConfig, TrajectoryModule, loader_for
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 35
+    batch_size: int = 32
+    seed: int = 0
+    checkpoint_every: int = 5  # epochs
+    num_workers: int = 0
+    accelerator: str = "auto"
+    devices: str = "auto"  # "auto", a count ("2") or a list ("0,1")
+    num_nodes: int = 1
+    strategy: str = "auto"
+    precision: str = "32-true"
+    limit_train_batches: float = 1.0
+    limit_val_batches: float = 1.0
+    log_every_n_steps: int = 10
+
+
+def _devices(value: str) -> int | str | list[int]:
+    if value == "auto":
+        return value
+    if "," in value:
+        return [int(v) for v in value.split(",") if v]
+    try:
+        return int(value)
+    except ValueError as err:
+        raise TridentError(f"--devices: expected auto, a count or a list like 0,1; got {value!r}") from err
+
+
+def _loggers(out: Path) -> list[Logger]:
+    loggers: list[Logger] = [CSVLogger(out, name="logs", version="")]
+    try:
+        from lightning.pytorch.loggers import TensorBoardLogger
+
+        import tensorboard  # noqa: F401
+
+        loggers.append(TensorBoardLogger(out, name="tensorboard", version=""))
+    except ImportError:
+        pass
+    return loggers
+
+
+def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | None = None) -> L.Trainer:
+    checkpoints = out / "checkpoints"
+    periodic = ModelCheckpoint(dirpath=checkpoints, filename="epoch{epoch:03d}", auto_insert_metric_name=False,
+                               every_n_epochs=config.checkpoint_every, save_top_k=-1, save_last=True)
+    best = ModelCheckpoint(dirpath=checkpoints, filename="best", monitor="val/ade_full", mode="min",
+                           save_top_k=1, auto_insert_metric_name=False)
+    return L.Trainer(
+        default_root_dir=out,
+        max_epochs=config.epochs,
+        accelerator=config.accelerator,
+        devices=_devices(config.devices),
+        num_nodes=config.num_nodes,
+        strategy=config.strategy,
+        precision=config.precision,  # type: ignore[arg-type]
+        logger=_loggers(out),
+        callbacks=[periodic, best, *(extra_callbacks or [])],
+        limit_train_batches=config.limit_train_batches,
+        limit_val_batches=config.limit_val_batches,
+        log_every_n_steps=config.log_every_n_steps,
+        deterministic=False,
+    )
+
+
+def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config: TrainConfig,
+          loader: LoaderConfig | None = None, cache_dir: Path | None = None, resume: Path | None = None,
+          extra_callbacks: list[Any] | None = None) -> dict[str, Any]:
+    """Train and return a summary (best checkpoint, its val metrics)."""
+    if resume is not None and not Path(resume).is_file():
+        raise TridentError(f"{resume}: no such checkpoint to resume from")
+    logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
+    for noise in (".*LeafSpec.*", ".*smaller than the logging interval.*", ".*does not have many workers.*"):
+        warnings.filterwarnings("ignore", message=noise)
+    L.seed_everything(config.seed, workers=True, verbose=False)
+    datamodule = TrajectoryDataModule(
+        data, variant=model.variant, batch_size=config.batch_size, num_workers=config.num_workers,
+        config=loader_for(model, loader), cache_dir=cache_dir, need_raster=model.model == "tridentnet",
+    )
+    datamodule.prepare_data()  # build caches up front so errors surface before any process is launched
+    module = TrajectoryModule.create(model, optim)
+    out.mkdir(parents=True, exist_ok=True)
+    trainer = build_trainer(out, config, extra_callbacks)
+    trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resume else None)
+    summary: dict[str, Any] = {"model": model.name, "epochs": trainer.current_epoch, "out": str(out)}
+    best = trainer.checkpoint_callbacks[1]
+    summary["best_checkpoint"] = getattr(best, "best_model_path", "")
+    summary["val"] = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
+    if trainer.is_global_zero:
+        save_model(module.net, out / "model.safetensors")
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary

@@ -1,0 +1,28 @@
+"""Shared fixtures: a small synthetic dataset written once per test session, and its cache folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from tridentnet.data.fixture import FixtureConfig, write_fixture
+
+SMALL = FixtureConfig(splits={"train": 3, "test": 3}, arm=30.0, speed=10.0, stop_frames=3, seed=0)
+
+
+@pytest.fixture(scope="session")
+def fixture_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("fixture")
+    write_fixture(root, SMALL)
+    return root
+
+
+@pytest.fixture()
+def cache_dir(tmp_path: Path) -> Path:
+    return tmp_path / "cache"
+
+
+@pytest.fixture(scope="session")
+def shared_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("cache")

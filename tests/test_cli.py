@@ -1,0 +1,109 @@
+"""The command line end to end: params, dataset info, train, evaluate, and the errors a user can cause."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from tridentnet.cli import main
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "tridentnet.cli", *args], capture_output=True, text=True,
+                          timeout=600)
+
+
+def test_params_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["params", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == {"tridentnet_v2": 11482193, "tridentnet": 16771837}
+
+
+def test_dataset_info_json(fixture_dataset: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["dataset", "info", str(fixture_dataset), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    for split in ("train", "test"):
+        assert {"segments", "samples", "skipped"} <= set(info["splits"][split])
+
+
+@pytest.fixture(scope="module")
+def trained(fixture_dataset: Path, shared_cache: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("run")
+    code = main(["train", "--data", str(fixture_dataset), "--out", str(out), "--epochs", "2", "--batch-size", "16",
+                 "--checkpoint-every", "1", "--accelerator", "cpu", "--devices", "1", "--limit-train-batches", "3",
+                 "--cache-dir", str(shared_cache), "--seed", "3"])
+    assert code == 0
+    return out
+
+
+def test_train_writes_checkpoints_logs_and_weights(trained: Path) -> None:
+    ckpts = {p.name for p in (trained / "checkpoints").iterdir()}
+    assert {"best.ckpt", "last.ckpt", "epoch000.ckpt", "epoch001.ckpt"} <= ckpts
+    metrics_csv = (trained / "logs" / "metrics.csv").read_text()
+    assert "train/loss_epoch" in metrics_csv and "val/ade_full" in metrics_csv
+    assert (trained / "model.safetensors").stat().st_size > 40e6
+    summary = json.loads((trained / "summary.json").read_text())
+    assert summary["model"] == "TridentNetV2-STPF" and "val/ade_full" in summary["val"]
+
+
+def test_resume_continues_from_a_checkpoint(trained: Path, fixture_dataset: Path, shared_cache: Path,
+                                             tmp_path: Path) -> None:
+    code = main(["train", "--data", str(fixture_dataset), "--out", str(tmp_path), "--epochs", "3",
+                 "--accelerator", "cpu", "--devices", "1", "--limit-train-batches", "2", "--cache-dir",
+                 str(shared_cache), "--resume", str(trained / "checkpoints" / "last.ckpt")])
+    assert code == 0
+    last = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=False)
+    assert last["global_step"] == 2 * 3 + 2  # two resumed epochs of 3 steps, then one of 2
+
+
+def test_evaluate_prints_table_and_writes_json(trained: Path, fixture_dataset: Path, shared_cache: Path,
+                                               tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "eval.json"
+    assert main(["evaluate", "--checkpoint", str(trained / "checkpoints" / "best.ckpt"), "--data",
+                 str(fixture_dataset), "--json", str(out), "--cache-dir", str(shared_cache)]) == 0
+    printed = capsys.readouterr().out
+    for column in ("ADE_FULL", "ADE_HALF", "FDE", "MDE", "DAC_FULL", "DAC_HALF", "MIN_ADE_12", "NLL"):
+        assert column in printed
+    report = json.loads(out.read_text())
+    results = report["results"]
+    assert set(results) == {"TridentNetV2-STPF", "follow the plan", "constant velocity"}
+    model = results["TridentNetV2-STPF"]
+    assert 0.0 <= model["dac_full"] <= model["dac_half"] <= 1.0
+    assert model["min_ade_12"] <= model["min_ade_1"] + 1e-9 and model["ade_half"] >= 0
+    assert report["samples"] > 0
+
+
+def test_raster_baseline_trains_and_evaluates(fixture_dataset: Path, shared_cache: Path, tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["train", "--data", str(fixture_dataset), "--model", "tridentnet", "--out", str(tmp_path),
+                 "--epochs", "1", "--accelerator", "cpu", "--devices", "1", "--limit-train-batches", "2",
+                 "--limit-val-batches", "1", "--cache-dir", str(shared_cache)]) == 0
+    assert main(["evaluate", "--checkpoint", str(tmp_path / "checkpoints" / "last.ckpt"), "--data",
+                 str(fixture_dataset), "--cache-dir", str(shared_cache)]) == 0
+    assert "TridentNet (raster)" in capsys.readouterr().out
+
+
+def test_user_errors_are_one_line_without_traceback(tmp_path: Path, fixture_dataset: Path) -> None:
+    not_ckpt = tmp_path / "x.ckpt"
+    not_ckpt.write_bytes(b"not a checkpoint")
+    other = tmp_path / "other.ckpt"
+    torch.save({"state_dict": {}, "hyper_parameters": {"lr": 1}}, other)
+    cases = [
+        ("train", "--data", str(tmp_path / "missing"), "--out", str(tmp_path / "r")),
+        ("dataset", "info", str(tmp_path)),
+        ("evaluate", "--checkpoint", str(not_ckpt), "--data", str(fixture_dataset)),
+        ("evaluate", "--checkpoint", str(other), "--data", str(fixture_dataset)),
+        ("evaluate", "--checkpoint", str(tmp_path / "nope.ckpt"), "--data", str(fixture_dataset)),
+        ("train", "--data", str(fixture_dataset), "--epochs", "0"),
+        ("train", "--data", str(fixture_dataset), "--model", "gpt"),
+    ]
+    for args in cases:
+        result = run_cli(*args)
+        assert result.returncode == 2, (args, result.stderr)
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in result.stderr, (args, result.stderr)
+    assert not (tmp_path / "r").exists()  # nothing half-written for a bad dataset

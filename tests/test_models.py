@@ -1,0 +1,115 @@
+"""The models: exact parameter counts, output shapes, the loss and its switches, batch independence."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from tridentnet.models import ModelConfig, build_model, count_parameters
+from tridentnet.models.config import CVAEConfig, LossConfig
+from tridentnet.models.cvae import gaussian_log_prob
+from tridentnet.models.io import load_model, save_model
+
+
+def make_batch(batch: int = 3, horizon: int = 10, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "semantic": torch.randint(0, 6, (batch, 400, 400), generator=g, dtype=torch.uint8),
+        "plan": torch.randn(batch, 40, 3, generator=g) * 10,
+        "raster": torch.randint(0, 256, (batch, 3, 200, 200), generator=g, dtype=torch.uint8),
+        "target": torch.cumsum(torch.rand(batch, horizon, 2, generator=g) * 3, 1),
+    }
+
+
+def test_default_parameter_counts_are_the_papers() -> None:
+    assert count_parameters(build_model(ModelConfig(model="tridentnet_v2"))) == 11_482_193
+    assert count_parameters(build_model(ModelConfig(model="tridentnet"))) == 16_771_837
+    for variant in ("pf", "stpf", "stcpf"):  # variants change the data, not the network
+        assert count_parameters(build_model(ModelConfig(variant=variant))) == 11_482_193  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("name", ["tridentnet_v2", "tridentnet"])
+def test_generate_shapes_and_probabilities(name: str) -> None:
+    torch.manual_seed(0)
+    model = build_model(ModelConfig(model=name)).eval()  # type: ignore[arg-type]
+    gen = model.generate(make_batch(4))
+    assert gen.means.shape == (4, 12, 10, 2)
+    assert gen.covariances.shape == (4, 12, 10, 2, 2)
+    assert gen.probabilities.shape == (4, 12)
+    assert gen.trajectory.shape == (4, 10, 2)
+    torch.testing.assert_close(gen.probabilities.sum(-1), torch.ones(4))
+    best = gen.probabilities.argmax(-1)
+    torch.testing.assert_close(gen.trajectory, gen.means[torch.arange(4), best])
+    cov = gen.covariances
+    assert torch.all(cov[..., 0, 0] >= 0.2) and torch.all(cov[..., 1, 1] <= 1.0)
+    torch.testing.assert_close(cov[..., 0, 1], cov[..., 1, 0])
+    assert torch.all(torch.linalg.det(cov) > 0)
+
+
+def test_samples_do_not_interact() -> None:
+    """Each sample's output depends on that sample alone: batched code with no mixing across the batch."""
+    torch.manual_seed(0)
+    model = build_model(ModelConfig()).eval()
+    batch = make_batch(5)
+    together = model.generate(batch)
+    alone = model.generate({k: v[2:3] for k, v in batch.items()})
+    torch.testing.assert_close(together.means[2:3], alone.means, atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(together.probabilities[2:3], alone.probabilities, atol=1e-5, rtol=1e-5)
+
+
+def test_gaussian_log_prob_matches_torch_distributions() -> None:
+    g = torch.Generator().manual_seed(1)
+    mean, y = torch.randn(50, 2, generator=g), torch.randn(50, 2, generator=g)
+    a, c = torch.rand(50, generator=g) * 0.8 + 0.2, torch.rand(50, generator=g) * 0.8 + 0.2
+    b = (torch.rand(50, generator=g) - 0.5) * 0.2
+    cov = torch.stack([torch.stack([a, b], -1), torch.stack([b, c], -1)], -2)
+    want = torch.distributions.MultivariateNormal(mean, covariance_matrix=cov).log_prob(y)
+    torch.testing.assert_close(gaussian_log_prob(y, mean, cov), want)
+
+
+def test_loss_terms_and_switches() -> None:
+    torch.manual_seed(0)
+    batch = make_batch(3)
+    full = build_model(ModelConfig())
+    out = full(batch)
+    assert set(out) == {"loss", "log_likelihood", "kl", "mse"}
+    assert out["kl"] >= 0
+    assert out["log_likelihood"] <= 6.0 + 1e-6  # clamped per waypoint
+    torch.testing.assert_close(out["loss"], -(out["log_likelihood"] - out["kl"]) + out["mse"])
+    no_mse = build_model(ModelConfig(loss=LossConfig(mse=False)))
+    no_mse.load_state_dict(full.state_dict())
+    out2 = no_mse(batch)
+    torch.testing.assert_close(out2["loss"], -(out2["log_likelihood"] - out2["kl"]))
+    out["loss"].backward()
+    grads = [p.grad for n, p in full.named_parameters() if not n.startswith("cvae.recognition")]
+    assert all(g is not None for g in grads)
+
+
+def test_ll_clamp_binds_on_a_perfect_fit() -> None:
+    """With the target at every mode's mean and the smallest variances, log N = -log(2 pi) - 0.5 log 0.04
+    = -0.228 (the most it can be: the default clamp at 6 never binds with variances >= 0.2). A clamp
+    below that must bind; no clamp must leave it."""
+    from tridentnet.models.cvae import Modes, cvae_loss
+
+    target = torch.zeros(1, 10, 2)
+    cov = torch.eye(2).mul(0.2).expand(1, 12, 10, 2, 2)
+    modes = Modes(means=torch.zeros(1, 12, 10, 2), covariances=cov)
+    logits = torch.zeros(1, 12)
+    exact = -math.log(2 * math.pi) - 0.5 * math.log(0.04)
+    out = cvae_loss(modes, logits, logits, target, LossConfig(ll_clamp=None))
+    assert abs(float(out["log_likelihood"]) - exact) < 1e-5
+    out = cvae_loss(modes, logits, logits, target, LossConfig(ll_clamp=-1.0))
+    assert abs(float(out["log_likelihood"]) + 1.0) < 1e-6
+
+
+def test_horizon_is_configuration(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    config = ModelConfig(cvae=CVAEConfig(horizon=7, modes=5))
+    model = build_model(config)
+    gen = model.generate(make_batch(2, horizon=7))
+    assert gen.means.shape == (2, 5, 7, 2)
+    save_model(model, tmp_path / "m.safetensors")
+    again = load_model(tmp_path / "m.safetensors")
+    assert again.config == config
+    torch.testing.assert_close(again.generate(make_batch(2, horizon=7)).means, gen.means)
