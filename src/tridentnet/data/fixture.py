@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -186,27 +188,38 @@ def _write_raster(path: Path, roads_map: list[np.ndarray], route_map: np.ndarray
 
 
 def write_fixture(root: str | Path, config: FixtureConfig | None = None,
-                  conventions: Conventions | None = None, write_meta: bool | None = None) -> dict[str, int]:
-    """Write the fixture dataset to ``root``; returns frames per split.
+                  conventions: Conventions | None = None, write_meta: bool | None = None,
+                  workers: int = 0) -> dict[str, int]:
+    """Write the fixture dataset to ``root`` (segments in parallel); returns frames per split.
 
     With the authors' conventions (the default) no meta.json is written, so the loader's defaults are
-    exercised; other conventions are recorded in meta.json.
+    exercised; other conventions are recorded in meta.json. The same config gives the same files.
     """
     config = config or FixtureConfig()
     conventions = conventions or Conventions()
     root = Path(root)
     rng = np.random.default_rng(config.seed)
-    frames: dict[str, int] = {}
+    jobs = []
     for split_no, (split, count) in enumerate(config.splits.items()):
-        frames[split] = 0
         for k in range(count):
             maneuver = MANEUVERS[k % len(MANEUVERS)]
             world_yaw = 0.0 if k < len(MANEUVERS) and split_no == 0 else float(rng.uniform(-math.pi, math.pi))
             origin = np.array([1000.0 * (split_no + 1), 300.0 * k]) + rng.uniform(-50, 50, 2)
-            frames[split] += write_segment(root / split / f"{k:03d}_{maneuver}", maneuver, world_yaw, origin,
-                                           config, conventions, rng)
+            seed = int(rng.integers(2**31))
+            jobs.append((split, root / split / f"{k:03d}_{maneuver}", maneuver, world_yaw, origin, seed))
+    workers = workers or min(len(jobs), os.cpu_count() or 1)
+    frames = dict.fromkeys(config.splits, 0)
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(_write_job, job[1:], config, conventions) for job in jobs]
+        for job, future in zip(jobs, futures, strict=True):
+            frames[job[0]] += future.result()
     if write_meta if write_meta is not None else conventions != Conventions():
         meta = {"format": "tridentnet", "generator": {"name": "tridentnet.data.fixture", **asdict(config)},
                 "conventions": asdict(conventions)}
         (root / META_FILE).write_text(json.dumps(meta, indent=2))
     return frames
+
+
+def _write_job(job: tuple, config: FixtureConfig, conventions: Conventions) -> int:
+    out, maneuver, world_yaw, origin, seed = job
+    return write_segment(out, maneuver, world_yaw, origin, config, conventions, np.random.default_rng(seed))
