@@ -60,6 +60,13 @@ def test_resume_continues_from_a_checkpoint(trained: Path, fixture_dataset: Path
     assert last["global_step"] == 2 * 3 + 2  # two resumed epochs of 3 steps, then one of 2
 
 
+def test_resume_refuses_another_models_checkpoint(trained: Path, fixture_dataset: Path, tmp_path: Path) -> None:
+    result = run_cli("train", "--data", str(fixture_dataset), "--model", "tridentnet", "--out", str(tmp_path / "r"),
+                     "--resume", str(trained / "checkpoints" / "last.ckpt"))
+    assert result.returncode == 2 and "holds a TridentNetV2-STPF model" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
 def test_evaluate_prints_table_and_writes_json(trained: Path, fixture_dataset: Path, shared_cache: Path,
                                                tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "eval.json"
@@ -101,6 +108,8 @@ def test_user_errors_are_one_line_without_traceback(tmp_path: Path, fixture_data
         ("train", "--data", str(fixture_dataset), "--epochs", "0"),
         ("train", "--data", str(fixture_dataset), "--model", "gpt"),
     ]
+    if not torch.cuda.is_available():
+        cases.append(("train", "--data", str(fixture_dataset), "--accelerator", "gpu", "--out", str(tmp_path / "r")))
     for args in cases:
         result = run_cli(*args)
         assert result.returncode == 2, (args, result.stderr)

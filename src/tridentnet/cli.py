@@ -90,6 +90,36 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
         print(f"wrote {args.json}")
 
 
+def cmd_show(args: argparse.Namespace) -> None:
+    import torch
+
+    from tridentnet.data.config import LoaderConfig
+    from tridentnet.data.dataset import TrajectoryDataset, open_split
+    from tridentnet.training.module import load_checkpoint, loader_for
+    from tridentnet.viz import render_sample
+
+    module = load_checkpoint(args.checkpoint) if args.checkpoint else None
+    loader = loader_for(module.model_config) if module else LoaderConfig()
+    cache = open_split(Path(args.dir), args.split, loader, Path(args.cache_dir) if args.cache_dir else None)
+    if not 0 <= args.index < len(cache):
+        raise TridentError(f"--index {args.index}: the {args.split} split has samples 0..{len(cache) - 1}")
+    dataset = TrajectoryDataset(cache, module.model_config.variant if module else "stcpf")
+    batch = dataset.__getitems__([args.index])
+    means = probabilities = None
+    if module is not None:
+        with torch.inference_mode():
+            gen = module.net.generate(batch)
+        means, probabilities = gen.means[0].numpy(), gen.probabilities[0].numpy()
+    image = render_sample(batch["semantic"][0].numpy(), cache.resolution, batch["plan_xy"][0].numpy(),
+                          batch["plan_flags"][0].numpy(), batch["target"][0].numpy(), means, probabilities)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp.png")
+    image.save(tmp)
+    tmp.replace(out)
+    print(f"wrote {out}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="tridentnet", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -136,6 +166,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-mse", action="store_true", help="ablation: drop the MSE term of the loss")
     p.add_argument("--no-ll-clamp", action="store_true", help="ablation: do not clamp the log-likelihood")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("show", help="draw a sample (and a checkpoint's predicted modes) as a PNG")
+    p.add_argument("dir")
+    p.add_argument("--index", type=int, default=0)
+    p.add_argument("--split", default="test")
+    p.add_argument("--out", required=True)
+    p.add_argument("--checkpoint")
+    p.add_argument("--cache-dir")
+    p.set_defaults(func=cmd_show)
 
     p = sub.add_parser("evaluate", help="the paper's metrics for a checkpoint on a dataset split")
     p.add_argument("--checkpoint", required=True)

@@ -143,13 +143,17 @@ class TrajectoryDataModule(L.LightningDataModule):
         return wanted
 
     def prepare_data(self) -> None:
+        """Build every split's cache (once per node) and check it suits the model."""
         for split in self._splits():
-            open_split(self.root, split, self.config, self.cache_dir)
+            self._check(split, open_split(self.root, split, self.config, self.cache_dir))
+
+    def _check(self, split: str, cache: SplitCache) -> None:
+        if self.need_raster and not cache.info["has_raster"]:
+            raise TridentError(f"{self.root}/{split}: the raster baseline needs routed/<j>.png in every segment")
 
     def _dataset(self, split: str, indices: np.ndarray | None = None) -> TrajectoryDataset:
         cache = open_split(self.root, split, self.config, self.cache_dir)
-        if self.need_raster and not cache.info["has_raster"]:
-            raise TridentError(f"{self.root}/{split}: the raster baseline needs routed/<j>.png in every segment")
+        self._check(split, cache)
         return TrajectoryDataset(cache, self.variant, indices)
 
     def setup(self, stage: str | None = None) -> None:

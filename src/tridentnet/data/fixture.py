@@ -86,7 +86,8 @@ def lane_path(maneuver: str, arm: float, step: float = 0.05) -> np.ndarray:
 
 def route_centreline(maneuver: str, arm: float, spacing: float) -> np.ndarray:
     """OSM-like route nodes (N, 2) along road centre lines, local frame, junction node included."""
-    approach = np.stack([np.arange(-arm - 30.0, 0.0, spacing), np.zeros(len(np.arange(-arm - 30.0, 0.0, spacing)))], -1)
+    back = np.arange(-arm - 30.0, 0.0, spacing)
+    approach = np.stack([back, np.zeros(len(back))], -1)
     out = np.arange(0.0, arm + 30.0 + 1e-9, spacing)
     zeros = np.zeros(len(out))
     exit_ = {"straight": np.stack([out, zeros], -1), "left": np.stack([zeros, out], -1),
@@ -136,7 +137,8 @@ def write_segment(out: Path, maneuver: str, world_yaw: float, origin: np.ndarray
     junction = int(np.argmin(np.linalg.norm(nodes_local, axis=1)))
     crossing = [i for i, p in enumerate(nodes_local) if CROSSWALK[0] < np.abs(p).max() < CROSSWALK[1]]
     node_arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(nodes_local, axis=0), axis=1))])
-    roads_map = [np.array(r) @ to_map.T + origin for r in ([[-200.0, 0.0], [200.0, 0.0]], [[0.0, -200.0], [0.0, 200.0]])]
+    road_ends = ([[-200.0, 0.0], [200.0, 0.0]], [[0.0, -200.0], [0.0, 200.0]])
+    roads_map = [np.array(r) @ to_map.T + origin for r in road_ends]
 
     centres = crop_pixel_centres(config.crop_size, conventions.resolution).reshape(-1, 2)
     offset = math.radians(conventions.heading_offset_deg)

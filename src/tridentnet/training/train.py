@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
+from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger, Logger
 
@@ -18,7 +19,7 @@ from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataModule
 from tridentnet.models import ModelConfig
 from tridentnet.models.io import save_model
-from tridentnet.training.module import OptimConfig, TrajectoryModule, loader_for
+from tridentnet.training.module import OptimConfig, TrajectoryModule, load_checkpoint, loader_for
 
 
 @dataclass(frozen=True)
@@ -52,9 +53,8 @@ def _devices(value: str) -> int | str | list[int]:
 def _loggers(out: Path) -> list[Logger]:
     loggers: list[Logger] = [CSVLogger(out, name="logs", version="")]
     try:
-        from lightning.pytorch.loggers import TensorBoardLogger
-
         import tensorboard  # noqa: F401
+        from lightning.pytorch.loggers import TensorBoardLogger
 
         loggers.append(TensorBoardLogger(out, name="tensorboard", version=""))
     except ImportError:
@@ -89,8 +89,10 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config:
           loader: LoaderConfig | None = None, cache_dir: Path | None = None, resume: Path | None = None,
           extra_callbacks: list[Any] | None = None) -> dict[str, Any]:
     """Train and return a summary (best checkpoint, its val metrics)."""
-    if resume is not None and not Path(resume).is_file():
-        raise TridentError(f"{resume}: no such checkpoint to resume from")
+    if resume is not None:
+        resumed = load_checkpoint(resume).model_config
+        if (resumed.model, resumed.variant) != (model.model, model.variant):
+            raise TridentError(f"{resume}: holds a {resumed.name} model, not {model.name}")
     logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
     for noise in (".*LeafSpec.*", ".*smaller than the logging interval.*", ".*does not have many workers.*"):
         warnings.filterwarnings("ignore", message=noise)
@@ -101,8 +103,11 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config:
     )
     datamodule.prepare_data()  # build caches up front so errors surface before any process is launched
     module = TrajectoryModule.create(model, optim)
+    try:
+        trainer = build_trainer(out, config, extra_callbacks)
+    except MisconfigurationException as err:
+        raise TridentError(f"trainer: {err}") from err
     out.mkdir(parents=True, exist_ok=True)
-    trainer = build_trainer(out, config, extra_callbacks)
     trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resume else None)
     summary: dict[str, Any] = {"model": model.name, "epochs": trainer.current_epoch, "out": str(out)}
     best = trainer.checkpoint_callbacks[1]
