@@ -164,7 +164,7 @@ def test_dataset_info(fixture_dataset: Path) -> None:
     train = info["splits"]["train"]
     assert train["segments"] == 3 and train["samples"] > 50
     assert train["skipped"] == train["skipped_slow"] + train["skipped_short"] and train["skipped_slow"] == 3
-    assert train["frames"] == train["samples"] + train["skipped"]
+    assert train["frames"] == train["samples"] + train["skipped"] + train["context_frames"]
 
 
 def test_layout_errors(tmp_path: Path, cache_dir: Path) -> None:

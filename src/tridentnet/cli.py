@@ -120,6 +120,68 @@ def cmd_show(args: argparse.Namespace) -> None:
     print(f"wrote {out}")
 
 
+def cmd_map_info(args: argparse.Namespace) -> None:
+    from tridentnet.maps import resolve_map
+    from tridentnet.osm.ingest import map_summary, read_map
+
+    summary = map_summary(read_map(resolve_map(args.map)))
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return
+    on = summary["features_on_roads"]
+    print(f"{summary['source']}\n  drivable graph: {summary['nodes']} nodes, {summary['edges']} edges, "
+          f"{summary['drivable_ways']} ways, {summary['road_km']} km, {summary['connected_components']} components\n"
+          f"  tagged nodes: {summary['traffic_signals']} traffic signals, {summary['stops']} stops, "
+          f"{summary['crossings']} crossings (on roads: {on['traffic_signals']}, {on['stops']}, {on['crossings']})\n"
+          f"  {summary['sidewalk_ways']} sidewalk ways, {summary['vegetation_polygons']} vegetation polygons, "
+          f"extent {summary['extent_m'][0]} x {summary['extent_m'][1]} m")
+
+
+def _latlon_or_node(text: str) -> int | tuple[float, float]:
+    if "," in text:
+        lat, lon = (float(v) for v in text.split(",", 1))
+        return (lat, lon)
+    return int(text)
+
+
+def cmd_route(args: argparse.Namespace) -> None:
+    from tridentnet.maps import resolve_map
+    from tridentnet.osm.ingest import read_map
+    from tridentnet.osm.planner import Planner
+
+    road_map = read_map(resolve_map(args.map))
+    try:
+        start, goal = _latlon_or_node(args.start), _latlon_or_node(args.to)
+    except ValueError as err:
+        raise TridentError("--from/--to take 'lat,lon' or an OSM node id") from err
+    route = Planner(road_map).route(start, goal)
+    lat, lon = road_map.frame.to_latlon(route.xy)
+    payload = {"nodes": route.nodes, "length_m": round(route.length, 2),
+               "latlon": [[round(a, 7), round(b, 7)] for a, b in zip(lat.tolist(), lon.tolist(), strict=True)]}
+    if args.json:
+        print(json.dumps(payload))
+    else:
+        print(f"{len(route.nodes)} nodes, {route.length:.1f} m: {route.nodes[0]} -> {route.nodes[-1]}")
+
+
+def cmd_generate(args: argparse.Namespace) -> None:
+    from tridentnet.generate.generator import generate, preset_config
+    from tridentnet.maps import resolve_map
+
+    config = preset_config(args.preset, args.samples, args.seed)
+    meta = generate(resolve_map(args.map), Path(args.out), config, workers=args.workers)
+    counts = ", ".join(f"{split} {c['samples']} samples in {c['drives']} drives" for split, c in meta["counts"].items())
+    print(f"wrote {args.out}: {counts}")
+
+
+def cmd_town(args: argparse.Namespace) -> None:
+    from tridentnet.osm.town import TownConfig, write_town
+
+    out = Path(args.out)
+    summary = write_town(out, TownConfig(blocks_x=args.blocks, blocks_y=args.blocks, seed=args.seed))
+    print(f"wrote {out}: " + ", ".join(f"{v} {k}" for k, v in summary.items()))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="tridentnet", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -142,6 +204,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wander", type=float, default=0.3, help="lateral wander amplitude, metres")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_dataset_fixture)
+
+    p = sub.add_parser("map", help="inspect OSM maps")
+    msub = p.add_subparsers(dest="map_command", required=True, parser_class=_Parser)
+    p = msub.add_parser("info", help="what an OSM file holds: drivable graph, signals, stops, crossings")
+    p.add_argument("map", help="an .osm/.osm.bz2/.osm.pbf file, or 'helsinki' (embedded)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_map_info)
+
+    p = sub.add_parser("route", help="shortest drivable route between two points (lat,lon or node id)")
+    p.add_argument("--map", default="helsinki")
+    p.add_argument("--from", dest="start", required=True)
+    p.add_argument("--to", required=True)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_route)
+
+    p = sub.add_parser("generate", help="a NominalScenes-like dataset from an OSM map")
+    p.add_argument("--map", default="helsinki", help="an OSM file, or 'helsinki' (embedded)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--preset", default="nominal", choices=("nominal", "intersection"))
+    p.add_argument("--samples", type=int, help="total samples (train + test in the preset's ratio)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=0, help="processes (default: all cores)")
+    p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("town", help="write a generated town as OSM XML (stop signs, signals, crossings)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--blocks", type=_positive_int, default=6)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_town)
 
     p = sub.add_parser("train", help="train TridentNetV2 or the TridentNet baseline")
     p.add_argument("--data", required=True, help="dataset root (<split>/<segment>/graphs, semantic[, routed])")

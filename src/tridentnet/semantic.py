@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 from enum import IntEnum
+from pathlib import Path
 
 import numpy as np
+from PIL import Image
 
 
 class SemanticClass(IntEnum):
@@ -21,6 +23,7 @@ PALETTE = np.array(
     [(0, 0, 0), (128, 64, 128), (255, 255, 255), (140, 140, 200), (244, 35, 232), (107, 142, 35)],
     dtype=np.uint8,
 )
+PALETTE_BGR = np.ascontiguousarray(PALETTE[:, ::-1])
 DRIVABLE = (SemanticClass.ROAD, SemanticClass.LANE_MARKING, SemanticClass.CROSSWALK)
 # A waypoint on one of these classes makes a trajectory non-compliant (DAC, paper §IV-B).
 NON_COMPLIANT = (SemanticClass.SIDEWALK, SemanticClass.VEGETATION)
@@ -42,5 +45,12 @@ def colors_to_ids(image: np.ndarray, channel_order: str = "RGB") -> np.ndarray:
 
 def ids_to_colors(ids: np.ndarray, channel_order: str = "RGB") -> np.ndarray:
     """Colour image (H, W, 3) uint8 of class ids (H, W)."""
-    rgb = PALETTE[ids]
-    return rgb[..., ::-1].copy() if channel_order.upper() == "BGR" else rgb
+    return (PALETTE_BGR if channel_order.upper() == "BGR" else PALETTE)[ids]
+
+
+def save_indexed_png(path: str | Path, ids: np.ndarray, palette: np.ndarray = PALETTE, compress_level: int = 1) -> None:
+    """Write class ids as a palette PNG: it decodes to the palette's RGB colours in any reader, and is smaller and
+    faster to write than an RGB PNG."""
+    image = Image.fromarray(np.ascontiguousarray(ids, dtype=np.uint8), mode="P")
+    image.putpalette(palette.astype(np.uint8).ravel().tolist())
+    image.save(path, compress_level=compress_level)

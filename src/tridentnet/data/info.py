@@ -19,6 +19,7 @@ def dataset_info(root: Path, config: LoaderConfig | None = None) -> dict[str, An
     out: dict[str, Any] = {
         "root": str(root),
         "meta_file": meta.has_meta_file,
+        "provenance": meta.provenance,
         "conventions": asdict(meta.conventions),
         "splits": {},
     }
@@ -31,6 +32,7 @@ def dataset_info(root: Path, config: LoaderConfig | None = None) -> dict[str, An
             "skipped": scan.skipped,
             "skipped_slow": scan.skipped_slow,
             "skipped_short": scan.skipped_short,
+            "context_frames": scan.context,
             "routed": scan.has_routed,
         }
     return out
@@ -44,9 +46,11 @@ def format_info(info: dict[str, Any]) -> str:
         f"PNG {c['channel_order']}, {c['resolution']} m/px",
     ]
     for name, s in info["splits"].items():
+        context = f", {s['context_frames']} context frames" if s["context_frames"] else ""
         lines.append(
             f"  {name:<8} {s['segments']:>4} segments {s['frames']:>7} frames {s['samples']:>7} samples  "
             f"skipped {s['skipped']} ({s['skipped_slow']} too slow, {s['skipped_short']} too short)"
+            f"{context}"
             f"{'' if s['routed'] else '  [no routed/ rasters]'}"
         )
     return "\n".join(lines)

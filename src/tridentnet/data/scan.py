@@ -31,6 +31,7 @@ class SplitScan:
     timestamp: list[float] = field(default_factory=list)
     skipped_slow: int = 0
     skipped_short: int = 0
+    context: int = 0  # frames marked "is_sample": false: poses for the targets, not samples
     has_routed: bool = True
 
     @property
@@ -69,10 +70,12 @@ def _scan_segment(scan: SplitScan, seg_id: int, segment: Segment, offset: float,
     targets, ok, history = segment_targets(
         poses[:, :2], image_yaw, config.horizon, config.spacing, config.densify
     )
-    slow = speed <= config.min_speed
+    context = np.array([g.get("is_sample", True) is False for g in graphs])
+    slow = (speed <= config.min_speed) & ~context
+    scan.context += int(context.sum())
     scan.skipped_slow += int(slow.sum())
-    scan.skipped_short += int((~slow & ~ok).sum())
-    for i in np.flatnonzero(~slow & ok):
+    scan.skipped_short += int((~slow & ~ok & ~context).sum())
+    for i in np.flatnonzero(~slow & ok & ~context):
         xy, flags = plan_from_graph(graphs[i], config.traversed, config.planned, conventions.node_frame)
         scan.segment.append(seg_id)
         scan.sample.append(segment.indices[i])

@@ -1,0 +1,31 @@
+"""The simulator's config."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    rate_hz: float = 10.0
+    speed_limits: dict[str, float] = field(default_factory=lambda: {  # m/s by highway type
+        "motorway": 20.0, "trunk": 16.0, "primary": 12.0, "secondary": 11.0, "tertiary": 10.0,
+        "unclassified": 9.0, "residential": 8.0, "service": 5.0})
+    lateral_accel: float = 2.0  # m/s^2: limits speed in curves
+    accel: float = 1.5
+    decel: float = 2.5
+    min_speed: float = 0.5  # m/s while moving
+    corner_smoothing: float = 3.0  # metres (Gaussian sigma along the path): curvature-limited turns
+    lane_transition: float = 6.0  # metres (sigma) over which the lane offset changes
+    lane_change_probability: float = 0.35  # per multi-lane stretch of >= 80 m
+    wander: float = 0.2  # metres: slow lateral wander within the lane
+    stop_dwell: float = 2.0  # seconds standing at a stop sign
+    red_probability: float = 0.25  # a signal is red when the ego arrives
+    red_dwell: tuple[float, float] = (2.0, 6.0)
+    stop_before: float = 4.0  # metres before the stop / signal node where the ego halts
+    gps_sigma: float = 1.0  # metres
+    gps_correlation_s: float = 5.0
+    imu_drift_deg_per_sqrt_s: float = 0.25  # random-walk heading drift of the integrated IMU
+    imu_bias_deg: float = 1.0  # initial heading error of the integration (std)
+    localisation_sigma: float = 0.02  # metres: localisation in the semantic map
+    uturn_probability: float = 0.1  # a drive turns at a dead end on its way

@@ -1,0 +1,165 @@
+"""Drive a route in the true world: lane keeping (right-hand traffic) with a small wander, lane changes on
+multi-lane roads, curvature-limited turns, speed limits by road type, slowing for curves and stopping at stop
+signs and red signals; poses at 10 Hz with GPS, IMU and localisation readings."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+from tridentnet.drive.config import DriveConfig
+from tridentnet.osm.ingest import FEATURE_SIGNAL, FEATURE_STOP, RoadMap
+from tridentnet.osm.planner import Route
+from tridentnet.world.geometry import arc_length, resample, tangents
+from tridentnet.world.render import World, right_lane_offset
+
+STEP = 0.25  # metres between points of the driven path
+
+
+@dataclass
+class Drive:
+    """A simulated drive, T frames at ``rate_hz``."""
+
+    time: np.ndarray  # (T,) seconds
+    position: np.ndarray  # (T, 2) true map-frame position
+    heading: np.ndarray  # (T,) true heading, rad
+    speed: np.ndarray  # (T,) m/s
+    gps: np.ndarray  # (T, 2) GPS position, map frame
+    imu_heading: np.ndarray  # (T,) IMU-integrated heading
+    localisation: np.ndarray  # (T, 3) x, y, yaw from localisation in the semantic map
+    path: np.ndarray  # (M, 2) the driven path, every STEP metres
+    path_s: np.ndarray  # (T,) arc position of each frame on the path
+
+
+def _edge_ways(road_map: RoadMap) -> dict[int, object]:
+    return {w.id: w for w in road_map.ways}
+
+
+def lane_path(road_map: RoadMap, world: World, route: Route, config: DriveConfig,
+              rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The ego's path (M, 2) in the true world, every STEP metres, and the arc position (N,) along it closest
+    to each route node."""
+    ways = _edge_ways(road_map)
+    centre, offsets, node_index = [], [], []
+    for k, (a, b) in enumerate(zip(route.nodes[:-1], route.nodes[1:], strict=True)):
+        way = ways[road_map.graph.edges[a, b]["way"]]
+        pts = resample(road_map.node_xy([a, b]), STEP)
+        pts = pts if k == len(route.nodes) - 2 else pts[:-1]
+        node_index.append(len(centre) and sum(len(c) for c in centre))
+        centre.append(world.field.true_position(pts))
+        per_direction = way.lanes if way.oneway else way.lanes // 2
+        lane = right_lane_offset(way, world.config)
+        offsets.append(np.full(len(pts), lane))
+        if per_direction >= 2:
+            offsets[-1] = offsets[-1]  # lane changes are placed below, on whole stretches
+    node_index.append(sum(len(c) for c in centre) - 1)
+    centre_pts = np.concatenate(centre)
+    offset = np.concatenate(offsets)
+    offset = _lane_changes(road_map, route, offset, node_index, world, config, rng)
+    offset = gaussian_filter1d(offset, config.lane_transition / STEP, mode="nearest")
+    smooth_centre = gaussian_filter1d(centre_pts, 1.0 / STEP, axis=0, mode="nearest")
+    t = tangents(smooth_centre)
+    right = np.stack([t[:, 1], -t[:, 0]], -1)
+    path = centre_pts + offset[:, None] * right
+    path = gaussian_filter1d(path, config.corner_smoothing / STEP, axis=0, mode="nearest")
+    s = arc_length(path)
+    wander = config.wander * np.sin(s / 40.0 + rng.uniform(0, 2 * np.pi)) * np.sin(s / 97.0 + rng.uniform(0, 6.3))
+    t = tangents(path)
+    path = path + wander[:, None] * np.stack([-t[:, 1], t[:, 0]], -1)
+    dense = resample(path, STEP)
+    s_nodes = arc_length(path)[np.asarray(node_index)] * (arc_length(dense)[-1] / max(arc_length(path)[-1], 1e-9))
+    return dense, s_nodes
+
+
+def _lane_changes(road_map: RoadMap, route: Route, offset: np.ndarray, node_index: list[int], world: World,
+                  config: DriveConfig, rng: np.random.Generator) -> np.ndarray:
+    """On stretches of >= 2 lanes per direction, sometimes drive in the next lane to the left."""
+    ways = _edge_ways(road_map)
+    out = offset.copy()
+    k = 0
+    edges = list(zip(route.nodes[:-1], route.nodes[1:], strict=True))
+    while k < len(edges):
+        way = ways[road_map.graph.edges[edges[k]]["way"]]
+        per_direction = way.lanes if way.oneway else way.lanes // 2
+        j = k
+        while j + 1 < len(edges) and ways[road_map.graph.edges[edges[j + 1]]["way"]] is way:
+            j += 1
+        a, b = node_index[k], node_index[j + 1]
+        if per_direction >= 2 and (b - a) * STEP >= 80.0 and rng.random() < config.lane_change_probability:
+            lo = a + int((b - a) * rng.uniform(0.1, 0.4))
+            hi = a + int((b - a) * rng.uniform(0.6, 0.9))
+            out[lo:hi] -= world.config.lane_width
+        k = j + 1
+    return out
+
+
+def speed_profile(road_map: RoadMap, route: Route, path: np.ndarray, s_nodes: np.ndarray, config: DriveConfig,
+                  rng: np.random.Generator) -> tuple[np.ndarray, list[tuple[float, float]]]:
+    """Speed (M,) along the path and the stops [(arc position, dwell seconds)]."""
+    ways = _edge_ways(road_map)
+    s = arc_length(path)
+    limit = np.full(len(path), 8.0)
+    for k, (a, b) in enumerate(zip(route.nodes[:-1], route.nodes[1:], strict=True)):
+        way = ways[road_map.graph.edges[a, b]["way"]]
+        v = config.speed_limits.get(way.highway.removesuffix("_link"), 8.0)
+        limit[(s >= s_nodes[k]) & (s <= s_nodes[k + 1])] = v
+    t = tangents(path)
+    heading = np.unwrap(np.arctan2(t[:, 1], t[:, 0]))
+    curvature = np.abs(np.gradient(heading, s, edge_order=1)) if len(s) > 2 else np.zeros(len(s))
+    curvature = gaussian_filter1d(curvature, 2.0 / STEP)
+    limit = np.minimum(limit, np.sqrt(config.lateral_accel / np.maximum(curvature, 1e-6)))
+    stops = []
+    for k, node in enumerate(route.nodes[1:-1], start=1):
+        feats = road_map.features.get(node, set())
+        dwell = 0.0
+        if FEATURE_STOP in feats:
+            dwell = config.stop_dwell
+        elif FEATURE_SIGNAL in feats and rng.random() < config.red_probability:
+            dwell = float(rng.uniform(*config.red_dwell))
+        if dwell > 0:
+            at = max(0.0, s_nodes[k] - config.stop_before)
+            stops.append((at, dwell))
+            limit[np.argmin(np.abs(s - at))] = 0.0
+    v = limit.copy()
+    ds = np.diff(s)
+    for i in range(len(v) - 2, -1, -1):  # braking
+        v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + 2 * config.decel * ds[i]))
+    for i in range(1, len(v)):  # accelerating
+        v[i] = min(v[i], np.sqrt(v[i - 1] ** 2 + 2 * config.accel * ds[i - 1]))
+    return np.maximum(v, config.min_speed), stops
+
+
+def simulate(road_map: RoadMap, world: World, route: Route, config: DriveConfig, seed: int) -> Drive:
+    rng = np.random.default_rng(seed)
+    path, s_nodes = lane_path(road_map, world, route, config, rng)
+    v, stops = speed_profile(road_map, route, path, s_nodes, config, rng)
+    s = arc_length(path)
+    # time at each path point, then frames every 1 / rate_hz; dwell frames at stops
+    t_path = np.concatenate([[0.0], np.cumsum(np.diff(s) / (0.5 * (v[1:] + v[:-1])))])
+    for at, dwell in stops:
+        t_path[s > at] += dwell
+    dt = 1.0 / config.rate_hz
+    times = np.arange(0.0, t_path[-1], dt)
+    frame_s = np.interp(times, t_path, s)
+    x, y = np.interp(frame_s, s, path[:, 0]), np.interp(frame_s, s, path[:, 1])
+    tan = tangents(path)
+    heading_path = np.unwrap(np.arctan2(tan[:, 1], tan[:, 0]))
+    heading = np.interp(frame_s, s, heading_path)
+    speed = np.gradient(frame_s, dt) if len(frame_s) > 1 else np.zeros(len(frame_s))
+    speed[np.abs(np.diff(frame_s, prepend=frame_s[0] - 1)) < 1e-9] = 0.0
+    n = len(times)
+    position = np.stack([x, y], -1)
+    # GPS: correlated (AR(1)) error of gps_sigma; IMU: bias + random-walk drift; localisation: 2 cm
+    phi = np.exp(-dt / config.gps_correlation_s)
+    noise = rng.normal(0.0, config.gps_sigma * np.sqrt(1 - phi**2), (n, 2))
+    gps_err = np.zeros((n, 2))
+    gps_err[0] = rng.normal(0.0, config.gps_sigma, 2)
+    for i in range(1, n):
+        gps_err[i] = phi * gps_err[i - 1] + noise[i]
+    drift = np.cumsum(rng.normal(0.0, np.radians(config.imu_drift_deg_per_sqrt_s) * np.sqrt(dt), n))
+    imu = heading + np.radians(rng.normal(0.0, config.imu_bias_deg)) + drift
+    loc = np.concatenate([position + rng.normal(0.0, config.localisation_sigma, (n, 2)),
+                          (heading + rng.normal(0.0, np.radians(0.1), n))[:, None]], -1)
+    return Drive(times, position, heading, speed, position + gps_err, imu, loc, path, frame_s)

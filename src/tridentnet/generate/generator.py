@@ -1,0 +1,238 @@
+"""``tridentnet generate``: a NominalScenes-like dataset from any OSM map.
+
+Train and test drives come from different parts of the map (a split line across its longer side, with a
+buffer between the two regions), since consecutive samples are near copies. Drives run in parallel
+processes; the same map, preset and seed give the same bytes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import networkx as nx
+import numpy as np
+from tqdm.auto import tqdm
+
+from tridentnet import TridentError, __version__
+from tridentnet.data.config import LoaderConfig
+from tridentnet.data.targets import segment_targets
+from tridentnet.drive.config import DriveConfig
+from tridentnet.drive.simulator import simulate
+from tridentnet.frames import yaw_from_quaternion
+from tridentnet.generate.samples import SampleConfig, drive_labels, road_raster, write_drive
+from tridentnet.maps import ODBL_NOTICE
+from tridentnet.osm.ingest import RoadMap, read_map
+from tridentnet.osm.planner import Planner, Route
+from tridentnet.world.config import WorldConfig
+from tridentnet.world.render import build_world
+
+PRESETS = {"nominal": (6128, 2864), "intersection": (2924, 1506)}
+SPLITS = ("train", "test")
+
+
+@dataclass(frozen=True)
+class GeneratorConfig:
+    preset: str = "nominal"
+    samples: dict[str, int] = field(default_factory=lambda: dict(zip(SPLITS, PRESETS["nominal"], strict=True)))
+    seed: int = 0
+    min_route_m: float = 150.0
+    split_buffer_m: float = 40.0
+    world: WorldConfig = field(default_factory=WorldConfig)
+    drive: DriveConfig = field(default_factory=DriveConfig)
+    sample: SampleConfig = field(default_factory=SampleConfig)
+
+
+def preset_config(preset: str, samples: int | None = None, seed: int = 0) -> GeneratorConfig:
+    if preset not in PRESETS:
+        raise TridentError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    train, test = PRESETS[preset]
+    if samples is not None:
+        if samples < 2:
+            raise TridentError("--samples must be at least 2")
+        train = int(round(samples * train / (train + test)))
+        test = samples - train
+    return GeneratorConfig(preset=preset, samples={"train": train, "test": test}, seed=seed,
+                           world=WorldConfig(seed=seed))
+
+
+@dataclass(frozen=True)
+class RegionSplit:
+    """Train below ``threshold`` on ``axis`` (0: east, 1: north), test above, ``buffer`` metres between."""
+
+    axis: int
+    threshold: float
+    buffer: float
+
+    @classmethod
+    def for_map(cls, road_map: RoadMap, train_fraction: float, buffer: float) -> RegionSplit:
+        pts = np.stack(list(road_map.xy.values()))
+        axis = int(np.argmax(pts.max(0) - pts.min(0)))
+        return cls(axis, float(np.quantile(pts[:, axis], train_fraction)), buffer)
+
+    def region(self, points: np.ndarray) -> np.ndarray:
+        """'train', 'test' or '' (in the buffer) for points (N, 2)."""
+        c = points[:, self.axis]
+        return np.where(c < self.threshold - self.buffer, "train", np.where(c > self.threshold + self.buffer,
+                                                                             "test", ""))
+
+    def describe(self) -> dict[str, Any]:
+        return {"axis": "east" if self.axis == 0 else "north", "threshold_m": round(self.threshold, 2),
+                "buffer_m": self.buffer, "train": "below the threshold", "test": "above the threshold"}
+
+
+# ---- worker state: each process reads the map and renders the world once --------------------------------
+_STATE: dict[str, Any] = {}
+
+
+def _init_worker(map_path: str, config: GeneratorConfig) -> None:
+    road_map = read_map(map_path)
+    world = build_world(road_map, config.world)
+    lo, hi = road_map.bounds()
+    margin = config.world.margin
+    origin = np.array([lo[0] - margin, hi[1] + margin])
+    r = config.sample.raster_resolution
+    shape = (int(math.ceil((hi[1] - lo[1] + 2 * margin) / r)), int(math.ceil((hi[0] - lo[0] + 2 * margin) / r)))
+    _STATE.update(map=road_map, world=world, planner=Planner(road_map), config=config,
+                  raster_origin=origin, roads=road_raster(road_map, origin, shape, config.sample),
+                  degree=dict(nx.Graph(road_map.graph.to_undirected()).degree()))
+
+
+def _pick_route(split: str, k: int, split_rule: RegionSplit) -> Route | None:
+    road_map: RoadMap = _STATE["map"]
+    config: GeneratorConfig = _STATE["config"]
+    planner: Planner = _STATE["planner"]
+    rng = np.random.default_rng([config.seed, SPLITS.index(split), k])
+    ids = np.array(sorted(road_map.xy))
+    region = split_rule.region(road_map.node_xy(list(ids)))
+    candidates = ids[region == split]
+    dead_ends = [n for n in candidates if _STATE["degree"].get(int(n), 0) == 1]
+    for _ in range(60):
+        a, b = (int(n) for n in rng.choice(candidates, 2, replace=False))
+        via = int(rng.choice(dead_ends)) if dead_ends and rng.random() < config.drive.uturn_probability else None
+        try:
+            if via is None:
+                route = planner.route(a, b)
+            else:  # drive into a dead end and turn there
+                first, second = planner.route(a, via), planner.route(via, b)
+                nodes = first.nodes + second.nodes[1:]
+                route = Route(nodes, road_map.node_xy(nodes), first.length + second.length)
+        except TridentError:
+            continue
+        if route.length >= config.min_route_m and (split_rule.region(route.xy) == split).all():
+            return route
+    return None
+
+
+def _generate_drive(task: tuple[str, int, str, RegionSplit]) -> tuple[int, int]:
+    """Simulate drive k of a split into ``tmp``; returns (k, samples it holds)."""
+    split, k, tmp, split_rule = task
+    config: GeneratorConfig = _STATE["config"]
+    route = _pick_route(split, k, split_rule)
+    if route is None:
+        return k, 0
+    seed = int(np.random.SeedSequence([config.seed, SPLITS.index(split), k, 1]).generate_state(1)[0])
+    drive = simulate(_STATE["map"], _STATE["world"], route, config.drive, seed=seed)
+    labels = drive_labels(_STATE["map"], route, drive, config.sample.horizon_m)
+    is_sample = np.ones(len(drive.time), bool)
+    if config.preset == "intersection":
+        is_sample = np.array([junction != "none" for _, junction in labels])
+    write_drive(Path(tmp), _STATE["map"], _STATE["world"], route, drive, is_sample, _STATE["roads"],
+                _STATE["raster_origin"], config.sample, labels)
+    return k, int(_counted(drive, is_sample).sum())
+
+
+def _counted(drive: Any, is_sample: np.ndarray) -> np.ndarray:
+    """Which frames the loader will read as samples (the loader's own rule)."""
+    loader = LoaderConfig()
+    _, ok, _ = segment_targets(drive.localisation[:, :2], drive.localisation[:, 2], loader.horizon, loader.spacing,
+                               loader.densify)
+    return ok & (np.round(drive.speed, 4) > loader.min_speed) & is_sample
+
+
+def _trim(segment: Path, keep: int) -> None:
+    """Mark samples beyond the first ``keep`` as context frames (so a split has its exact size)."""
+    files = sorted((segment / "graphs").glob("*.json"), key=lambda p: int(p.stem))
+    graphs = [json.loads(f.read_text()) for f in files]
+    poses = np.array([g["pose"] for g in graphs])
+    loader = LoaderConfig()
+    _, ok, _ = segment_targets(poses[:, :2], yaw_from_quaternion(poses[:, 3:7]), loader.horizon, loader.spacing,
+                               loader.densify)
+    seen = 0
+    for f, g, full in zip(files, graphs, ok, strict=True):
+        counted = full and g["speed"] > loader.min_speed and g["is_sample"]
+        if counted:
+            seen += 1
+            if seen > keep:
+                g["is_sample"] = False
+                f.write_text(json.dumps(g))
+
+
+def generate(map_path: Path, out: Path, config: GeneratorConfig, workers: int = 0) -> dict[str, Any]:
+    """Write the dataset; returns its summary (also in meta.json)."""
+    if out.exists() and any(out.iterdir()):
+        raise TridentError(f"{out}: exists and is not empty; choose a new folder")
+    road_map = read_map(map_path)
+    total = sum(config.samples.values())
+    split_rule = RegionSplit.for_map(road_map, config.samples["train"] / total, config.split_buffer_m)
+    workers = workers or min(os.cpu_count() or 1, 8)
+    out.mkdir(parents=True, exist_ok=True)
+    staging = out / ".staging"
+    counts: dict[str, dict[str, int]] = {}
+    try:
+        with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
+                                 initargs=(str(map_path), config)) as pool:
+            for split in SPLITS:
+                counts[split] = _generate_split(pool, split, config.samples[split], out, staging, split_rule,
+                                                workers)
+    except BaseException:
+        shutil.rmtree(out, ignore_errors=True)  # nothing half-written that looks complete
+        raise
+    shutil.rmtree(staging, ignore_errors=True)
+    meta = {
+        "format": "tridentnet",
+        "license": ODBL_NOTICE,
+        "generator": {"name": "tridentnet generate", "version": __version__, "preset": config.preset,
+                      "seed": config.seed, "map": {"file": Path(map_path).name, "sha256": road_map.sha256},
+                      "config": asdict(config)},
+        "conventions": {"heading_offset_deg": 0.0, "node_frame": "ego", "channel_order": "RGB",
+                        "resolution": config.world.resolution, "raster_resolution": config.sample.raster_resolution},
+        "split": split_rule.describe(),
+        "counts": counts,
+    }
+    (out / "NOTICE.md").write_text(f"# Licence\n\n{ODBL_NOTICE}\n")
+    (out / "meta.json").write_text(json.dumps(meta, indent=2))
+    return meta
+
+
+def _generate_split(pool: ProcessPoolExecutor, split: str, wanted: int, out: Path, staging: Path,
+                    split_rule: RegionSplit, workers: int) -> dict[str, int]:
+    have, drives, k, empty = 0, 0, 0, 0
+    with tqdm(total=wanted, desc=f"generate {split}", unit="sample", disable=None) as bar:
+        while have < wanted:
+            batch = [(split, k + j, str(staging / f"{split}-{k + j:05d}"), split_rule) for j in range(workers)]
+            k += len(batch)
+            for kk, n in pool.map(_generate_drive, batch):
+                tmp = staging / f"{split}-{kk:05d}"
+                if have >= wanted or n == 0:
+                    shutil.rmtree(tmp, ignore_errors=True)
+                    empty += n == 0
+                    continue
+                target = out / split / f"{drives:04d}"
+                target.parent.mkdir(parents=True, exist_ok=True)
+                tmp.rename(target)
+                if have + n > wanted:
+                    _trim(target, wanted - have)
+                    n = wanted - have
+                have += n
+                drives += 1
+                bar.update(n)
+            if empty > 20 * workers and have == 0:
+                raise TridentError(f"no drivable routes of at least the minimum length in the {split} region")
+    return {"samples": have, "drives": drives}

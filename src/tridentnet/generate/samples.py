@@ -1,0 +1,161 @@
+"""Samples of a drive, built as the paper builds them, and written in the authors' layout.
+
+Per frame: the plan graph from the route waypoint closest to the GPS position (20 traversed, 20 planned,
+positions relative to the GPS position rotated by the route's own heading there), the 400x400 semantic crop at
+the true pose, the 200x200 route raster rotated by the IMU heading (the baseline), the localisation pose (the
+loader builds the ground truth from these), and metadata (timestamp, true pose, GPS lat/lon, IMU heading,
+maneuver and junction labels).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import networkx as nx
+import numpy as np
+
+from tridentnet.drive.simulator import Drive
+from tridentnet.frames import crop_affine, map_to_ego, quaternion_from_yaw
+from tridentnet.osm.ingest import FEATURE_CROSSING, FEATURE_SIGNAL, FEATURE_STOP, RoadMap
+from tridentnet.osm.planner import Route
+from tridentnet.semantic import save_indexed_png
+from tridentnet.world.render import World
+
+RASTER_COLOURS = np.array([(0, 0, 0), (255, 255, 255), (0, 255, 0)], np.uint8)  # none, road, route (RGB)
+
+
+@dataclass(frozen=True)
+class SampleConfig:
+    traversed: int = 20
+    planned: int = 20
+    max_node_spacing: float = 5.0  # metres between plan nodes; 0 keeps OSM's own spacing ('raw')
+    crop_size: int = 400
+    raster_size: int = 200
+    raster_resolution: float = 0.5
+    raster_line_px: int = 8
+    horizon_m: float = 30.0  # for the maneuver / junction labels
+
+
+def plan_nodes(road_map: RoadMap, route: Route, spacing: float) -> tuple[np.ndarray, list[set[str]], list[int]]:
+    """Route nodes (N, 2) in OSM coordinates densified to <= spacing metres, their features, and the index of
+    each original OSM node among them."""
+    pts, feats, index = [], [], []
+    xy = route.xy
+    for k in range(len(route.nodes)):
+        index.append(len(pts))
+        pts.append(xy[k])
+        feats.append(set(road_map.features.get(route.nodes[k], set())))
+        if k + 1 < len(route.nodes) and spacing > 0:
+            gap = float(np.linalg.norm(xy[k + 1] - xy[k]))
+            n = int(math.ceil(gap / spacing - 1e-9))
+            for j in range(1, n):
+                pts.append(xy[k] + (xy[k + 1] - xy[k]) * j / n)
+                feats.append(set())
+    return np.array(pts), feats, index
+
+
+def route_raster(road_map: RoadMap, route: Route, origin: np.ndarray, shape: tuple[int, int],
+                 config: SampleConfig, roads: np.ndarray) -> np.ndarray:
+    """North-up label raster of the OSM roads (1) with this route (2) over them, at the raster resolution."""
+    raster = roads.copy()
+    r = config.raster_resolution
+    pts = np.stack([(route.xy[:, 0] - origin[0]) / r - 0.5, (origin[1] - route.xy[:, 1]) / r - 0.5], -1)
+    cv2.polylines(raster, [np.round(pts * 4).astype(np.int32)], False, 2, config.raster_line_px, cv2.LINE_8, 2)
+    return raster
+
+
+def road_raster(road_map: RoadMap, origin: np.ndarray, shape: tuple[int, int], config: SampleConfig) -> np.ndarray:
+    raster = np.zeros(shape, np.uint8)
+    r = config.raster_resolution
+    for way in road_map.ways:
+        xy = road_map.node_xy(way.nodes)
+        pts = np.stack([(xy[:, 0] - origin[0]) / r - 0.5, (origin[1] - xy[:, 1]) / r - 0.5], -1)
+        cv2.polylines(raster, [np.round(pts * 4).astype(np.int32)], False, 1, config.raster_line_px, cv2.LINE_8, 2)
+    return raster
+
+
+def maneuver_label(drive: Drive, i: int, horizon: float) -> str:
+    """lane_following, left_turn, right_turn, sharp_left/right_turn or u_turn over the next ``horizon`` metres."""
+    s = drive.path_s
+    j = int(np.searchsorted(s, s[i] + horizon))
+    j = min(j, len(s) - 1)
+    turn = math.degrees(float(drive.heading[j] - drive.heading[i]))
+    side = "left" if turn > 0 else "right"
+    if abs(turn) >= 150:
+        return "u_turn"
+    if abs(turn) >= 100:
+        return f"sharp_{side}_turn"
+    if abs(turn) >= 25:
+        return f"{side}_turn"
+    return "lane_following"
+
+
+def junction_label(road_map: RoadMap, route: Route, route_s: np.ndarray, s_now: float, horizon: float,
+                   degree: dict[int, int]) -> str:
+    """three_way / four_way when the route passes such a junction in the next ``horizon`` metres, else none."""
+    ahead = [route.nodes[k] for k in np.flatnonzero((route_s > s_now - 3.0) & (route_s <= s_now + horizon))]
+    best = max((degree.get(n, 0) for n in ahead), default=0)
+    return "four_way" if best >= 4 else "three_way" if best == 3 else "none"
+
+
+def write_drive(out: Path, road_map: RoadMap, world: World, route: Route, drive: Drive, is_sample: np.ndarray,
+                roads: np.ndarray, raster_origin: np.ndarray, config: SampleConfig, labels: list[tuple[str, str]],
+                ) -> None:
+    """Write every frame of a drive to ``out`` (graphs/, semantic/, routed/)."""
+    nodes, feats, _ = plan_nodes(road_map, route, config.max_node_spacing)
+    raster = route_raster(road_map, route, raster_origin, roads.shape, config, roads)
+    for folder in ("graphs", "semantic", "routed"):
+        (out / folder).mkdir(parents=True, exist_ok=True)
+    closest = 0
+    for i in range(len(drive.time)):
+        gps = drive.gps[i]
+        window = slice(max(0, closest - 5), min(len(nodes), closest + 40))
+        closest = window.start + int(np.argmin(np.linalg.norm(nodes[window] - gps, axis=1)))
+        nxt = min(closest + 1, len(nodes) - 1)
+        a, b = (closest, nxt) if nxt != closest else (closest - 1, closest)
+        heading = math.atan2(*(nodes[b] - nodes[a])[::-1])
+        past = list(range(max(0, closest - config.traversed + 1), closest + 1))
+        future = list(range(closest + 1, min(len(nodes), closest + 1 + config.planned)))
+        ids = past + future
+        rel = map_to_ego(nodes[ids], gps, heading)
+        loc = drive.localisation[i]
+        lat, lon = road_map.frame.to_latlon(gps)
+        graph = {
+            "pose": [float(loc[0]), float(loc[1]), 0.0, *map(float, quaternion_from_yaw(float(loc[2])))],
+            "speed": round(float(drive.speed[i]), 4),
+            "timestamp": round(1.7e9 + float(drive.time[i]), 3),
+            "road_network": {"nodes": {str(k): {"pose": [round(float(p[0]), 4), round(float(p[1]), 4), 0.0]}
+                                       for k, p in zip(ids, rel, strict=True)}},
+            "traversed_path": past,
+            "planned_path": future,
+            "stops": [k for k in ids if FEATURE_STOP in feats[k]],
+            "signals": [k for k in ids if FEATURE_SIGNAL in feats[k]],
+            "crossings": [k for k in ids if FEATURE_CROSSING in feats[k]],
+            "is_sample": bool(is_sample[i]),
+            "true_pose": [float(drive.position[i, 0]), float(drive.position[i, 1]), float(drive.heading[i])],
+            "gps_latlon": [float(lat), float(lon)],
+            "imu_heading": float(drive.imu_heading[i]),
+            "maneuver": labels[i][0],
+            "junction": labels[i][1],
+        }
+        (out / "graphs" / f"{i}.json").write_text(json.dumps(graph))
+        crop = world.crop(drive.position[i], float(drive.heading[i]), config.crop_size)
+        save_indexed_png(out / "semantic" / f"{i}.png", crop)
+        m = crop_affine(gps, float(drive.imu_heading[i]), config.raster_size, config.raster_resolution, raster_origin,
+                        config.raster_resolution)
+        plan_img = cv2.warpAffine(raster, m, (config.raster_size, config.raster_size),
+                                  flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+        save_indexed_png(out / "routed" / f"{i}.png", plan_img, RASTER_COLOURS)
+
+
+def drive_labels(road_map: RoadMap, route: Route, drive: Drive, horizon: float) -> list[tuple[str, str]]:
+    degree = dict(nx.Graph(road_map.graph.to_undirected()).degree())
+    # arc position of each route node along the drive: nearest path point
+    route_s = np.array([drive.path_s[np.argmin(np.linalg.norm(drive.position - p, axis=1))] for p in route.xy])
+    route_s = np.maximum.accumulate(route_s)
+    return [(maneuver_label(drive, i, horizon), junction_label(road_map, route, route_s, drive.path_s[i], horizon,
+                                                              degree)) for i in range(len(drive.time))]

@@ -1,0 +1,29 @@
+"""Local metric frame of a map: east-north metres about a reference latitude/longitude (equirectangular;
+under 1 cm error over a few kilometres)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+EARTH_RADIUS = 6_371_008.8  # metres, mean radius
+
+
+@dataclass(frozen=True)
+class LocalFrame:
+    lat0: float
+    lon0: float
+
+    def to_xy(self, lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
+        """(..., 2) east, north metres of lat/lon degrees."""
+        lat, lon = np.asarray(lat, np.float64), np.asarray(lon, np.float64)
+        x = np.radians(lon - self.lon0) * EARTH_RADIUS * np.cos(np.radians(self.lat0))
+        y = np.radians(lat - self.lat0) * EARTH_RADIUS
+        return np.stack([x, y], -1)
+
+    def to_latlon(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        xy = np.asarray(xy, np.float64)
+        lat = self.lat0 + np.degrees(xy[..., 1] / EARTH_RADIUS)
+        lon = self.lon0 + np.degrees(xy[..., 0] / (EARTH_RADIUS * np.cos(np.radians(self.lat0))))
+        return lat, lon

@@ -1,0 +1,25 @@
+"""The world component's config."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    resolution: float = 0.2  # m/px of the world raster (and of the crops)
+    margin: float = 60.0  # metres of raster beyond the outermost road node
+    displacement_rms: float = 1.5  # metres: how far OSM is from the true world, on average
+    displacement_wavelength: float = 250.0  # metres: how smoothly the error varies
+    lane_width: float = 3.25
+    sidewalk_width: float = 2.5
+    verge_width: float = 1.5
+    marking_width: float = 0.15
+    dash_on: float = 3.0
+    dash_off: float = 6.0
+    crosswalk_length: float = 3.0  # along the road
+    stripe: float = 0.5  # zebra stripe width (and gap)
+    junction_margin: float = 1.0  # extra radius of a junction's paved area
+    noise_blobs_per_km2: float = 600.0  # perception noise: misclassified blobs
+    noise_holes_per_km2: float = 300.0  # and unmapped holes
+    seed: int = 0
