@@ -31,6 +31,7 @@ class Drive:
     localisation: np.ndarray  # (T, 3) x, y, yaw from localisation in the semantic map
     path: np.ndarray  # (M, 2) the driven path, every STEP metres
     path_s: np.ndarray  # (T,) arc position of each frame on the path
+    route_s: np.ndarray  # (N,) arc position on the path of each route node (non-decreasing)
 
 
 def _edge_ways(road_map: RoadMap) -> dict[int, object]:
@@ -47,13 +48,9 @@ def lane_path(road_map: RoadMap, world: World, route: Route, config: DriveConfig
         way = ways[road_map.graph.edges[a, b]["way"]]
         pts = resample(road_map.node_xy([a, b]), STEP)
         pts = pts if k == len(route.nodes) - 2 else pts[:-1]
-        node_index.append(len(centre) and sum(len(c) for c in centre))
+        node_index.append(sum(len(c) for c in centre))
         centre.append(world.field.true_position(pts))
-        per_direction = way.lanes if way.oneway else way.lanes // 2
-        lane = right_lane_offset(way, world.config)
-        offsets.append(np.full(len(pts), lane))
-        if per_direction >= 2:
-            offsets[-1] = offsets[-1]  # lane changes are placed below, on whole stretches
+        offsets.append(np.full(len(pts), right_lane_offset(way, world.config)))
     node_index.append(sum(len(c) for c in centre) - 1)
     centre_pts = np.concatenate(centre)
     offset = np.concatenate(offsets)
@@ -162,4 +159,5 @@ def simulate(road_map: RoadMap, world: World, route: Route, config: DriveConfig,
     imu = heading + np.radians(rng.normal(0.0, config.imu_bias_deg)) + drift
     loc = np.concatenate([position + rng.normal(0.0, config.localisation_sigma, (n, 2)),
                           (heading + rng.normal(0.0, np.radians(0.1), n))[:, None]], -1)
-    return Drive(times, position, heading, speed, position + gps_err, imu, loc, path, frame_s)
+    return Drive(times, position, heading, speed, position + gps_err, imu, loc, path, frame_s,
+                 np.maximum.accumulate(s_nodes))

@@ -25,6 +25,7 @@ from tridentnet.osm.planner import Route
 from tridentnet.semantic import save_indexed_png
 from tridentnet.world.render import World
 
+MATCH_WINDOW_M = 15.0  # the closest plan node is searched this far along the route from the ego
 RASTER_COLOURS = np.array([(0, 0, 0), (255, 255, 255), (0, 255, 0)], np.uint8)  # none, road, route (RGB)
 
 
@@ -106,17 +107,21 @@ def write_drive(out: Path, road_map: RoadMap, world: World, route: Route, drive:
                 roads: np.ndarray, raster_origin: np.ndarray, config: SampleConfig, labels: list[tuple[str, str]],
                 ) -> None:
     """Write every frame of a drive to ``out`` (graphs/, semantic/, routed/)."""
-    nodes, feats, _ = plan_nodes(road_map, route, config.max_node_spacing)
+    nodes, feats, index = plan_nodes(road_map, route, config.max_node_spacing)
+    # arc position of every plan node along the drive: a route that passes a place twice (a U-turn at a dead
+    # end) is never matched to the wrong visit
+    nodes_s = np.interp(np.arange(len(nodes)), np.asarray(index), drive.route_s)
     raster = route_raster(road_map, route, raster_origin, roads.shape, config, roads)
     for folder in ("graphs", "semantic", "routed"):
         (out / folder).mkdir(parents=True, exist_ok=True)
-    closest = 0
     for i in range(len(drive.time)):
         gps = drive.gps[i]
-        window = slice(max(0, closest - 5), min(len(nodes), closest + 40))
-        closest = window.start + int(np.argmin(np.linalg.norm(nodes[window] - gps, axis=1)))
-        nxt = min(closest + 1, len(nodes) - 1)
-        a, b = (closest, nxt) if nxt != closest else (closest - 1, closest)
+        near = np.flatnonzero(np.abs(nodes_s - drive.path_s[i]) <= MATCH_WINDOW_M)
+        if len(near) == 0:
+            near = np.array([int(np.argmin(np.abs(nodes_s - drive.path_s[i])))])
+        closest = int(near[np.argmin(np.linalg.norm(nodes[near] - gps, axis=1))])
+        # the waypoint's own orientation: the route's tangent there (previous to next node)
+        a, b = max(0, closest - 1), min(len(nodes) - 1, closest + 1)
         heading = math.atan2(*(nodes[b] - nodes[a])[::-1])
         past = list(range(max(0, closest - config.traversed + 1), closest + 1))
         future = list(range(closest + 1, min(len(nodes), closest + 1 + config.planned)))
@@ -154,8 +159,5 @@ def write_drive(out: Path, road_map: RoadMap, world: World, route: Route, drive:
 
 def drive_labels(road_map: RoadMap, route: Route, drive: Drive, horizon: float) -> list[tuple[str, str]]:
     degree = dict(nx.Graph(road_map.graph.to_undirected()).degree())
-    # arc position of each route node along the drive: nearest path point
-    route_s = np.array([drive.path_s[np.argmin(np.linalg.norm(drive.position - p, axis=1))] for p in route.xy])
-    route_s = np.maximum.accumulate(route_s)
-    return [(maneuver_label(drive, i, horizon), junction_label(road_map, route, route_s, drive.path_s[i], horizon,
-                                                              degree)) for i in range(len(drive.time))]
+    return [(maneuver_label(drive, i, horizon), junction_label(road_map, route, drive.route_s, drive.path_s[i],
+                                                              horizon, degree)) for i in range(len(drive.time))]

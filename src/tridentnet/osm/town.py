@@ -1,0 +1,168 @@
+"""A generated town written as real OSM XML: a street grid with irregular blocks, three- and four-way
+junctions, stop-controlled and signal-controlled intersections, crossings, multi-lane arterials, one-way
+streets, dead ends and parks. It exercises stop signs, which the embedded Helsinki extract lacks, on a map
+whose answers are known (``write_town`` returns what it wrote)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from tridentnet.osm.projection import LocalFrame
+
+
+@dataclass(frozen=True)
+class TownConfig:
+    blocks_x: int = 6
+    blocks_y: int = 6
+    block_min: float = 70.0  # metres
+    block_max: float = 130.0
+    jitter: float = 4.0  # metres of node position noise: blocks are not rectangles
+    arterial_every: int = 3  # every third street is a 4-lane arterial
+    missing_street_probability: float = 0.12  # grid links left out: three-way junctions
+    dead_ends: int = 4
+    oneway_probability: float = 0.15
+    node_spacing: float = 25.0
+    lat0: float = 47.0
+    lon0: float = 8.0
+    seed: int = 0
+
+
+class _Builder:
+    def __init__(self, config: TownConfig) -> None:
+        self.frame = LocalFrame(config.lat0, config.lon0)
+        self.nodes: dict[int, tuple[np.ndarray, dict[str, str]]] = {}
+        self.ways: list[tuple[list[int], dict[str, str]]] = []
+        self.next_id = 1
+
+    def node(self, xy: np.ndarray, tags: dict[str, str] | None = None) -> int:
+        nid = self.next_id
+        self.next_id += 1
+        self.nodes[nid] = (np.asarray(xy, float), tags or {})
+        return nid
+
+    def way(self, refs: list[int], tags: dict[str, str]) -> None:
+        self.ways.append((refs, tags))
+
+    def xml(self) -> str:
+        lines = ["<?xml version='1.0' encoding='UTF-8'?>",
+                 "<osm version='0.6' generator='tridentnet town'>"]
+        for nid, (xy, tags) in self.nodes.items():
+            lat, lon = self.frame.to_latlon(xy)
+            attrs = f"id='{nid}' version='1' lat='{float(lat):.7f}' lon='{float(lon):.7f}'"
+            if tags:
+                lines.append(f"  <node {attrs}>")
+                lines += [f"    <tag k={quoteattr(k)} v={quoteattr(v)}/>" for k, v in tags.items()]
+                lines.append("  </node>")
+            else:
+                lines.append(f"  <node {attrs}/>")
+        for wid, (refs, tags) in enumerate(self.ways, start=1):
+            lines.append(f"  <way id='{wid}' version='1'>")
+            lines += [f"    <nd ref='{r}'/>" for r in refs]
+            lines += [f"    <tag k={quoteattr(k)} v={quoteattr(v)}/>" for k, v in tags.items()]
+            lines.append("  </way>")
+        lines.append("</osm>")
+        return "\n".join(lines) + "\n"
+
+
+def write_town(path: str | Path, config: TownConfig | None = None) -> dict[str, int]:
+    """Write the town to ``path`` (.osm); returns the counts of what it holds."""
+    config = config or TownConfig()
+    rng = np.random.default_rng(config.seed)
+    b = _Builder(config)
+    xs = np.concatenate([[0.0], np.cumsum(rng.uniform(config.block_min, config.block_max, config.blocks_x))])
+    ys = np.concatenate([[0.0], np.cumsum(rng.uniform(config.block_min, config.block_max, config.blocks_y))])
+    nx_, ny_ = len(xs), len(ys)
+    arterial_col = [i % config.arterial_every == 1 for i in range(nx_)]
+    arterial_row = [j % config.arterial_every == 1 for j in range(ny_)]
+    grid = {(i, j): np.array([xs[i], ys[j]]) + rng.normal(0, config.jitter, 2) for i in range(nx_) for j in range(ny_)}
+    counts = {"stops": 0, "traffic_signals": 0, "crossings": 0, "ways": 0, "dead_ends": 0, "parks": 0}
+
+    # which grid links exist: arterials always, others sometimes left out (but never isolating a node)
+    links = []
+    for i in range(nx_):
+        for j in range(ny_):
+            for di, dj in ((1, 0), (0, 1)):
+                a, c = (i, j), (i + di, j + dj)
+                if c not in grid:
+                    continue
+                arterial = arterial_row[j] if dj == 0 else arterial_col[i]
+                keep = arterial or rng.random() >= config.missing_street_probability
+                links.append((a, c, arterial, keep))
+    degree: dict[tuple[int, int], int] = {}
+    for a, c, _, keep in links:
+        if keep:
+            degree[a] = degree.get(a, 0) + 1
+            degree[c] = degree.get(c, 0) + 1
+    junction_ids: dict[tuple[int, int], int] = {}
+    for key, xy in grid.items():
+        arterial_cross = arterial_col[key[0]] and arterial_row[key[1]]
+        tags = {"highway": "traffic_signals"} if arterial_cross and degree.get(key, 0) >= 3 else {}
+        counts["traffic_signals"] += bool(tags)
+        junction_ids[key] = b.node(xy, tags)
+
+    for a, c, arterial, keep in links:
+        if not keep or degree.get(a, 0) == 0 or degree.get(c, 0) == 0:
+            continue
+        pa, pc = grid[a], grid[c]
+        length = float(np.linalg.norm(pc - pa))
+        n = max(2, int(math.ceil(length / config.node_spacing)))
+        refs = [junction_ids[a]]
+        minor_into_arterial = {}
+        if not arterial:  # a residential street meeting an arterial stops there
+            minor_into_arterial[a] = arterial_row[a[1]] if a[0] == c[0] else arterial_col[a[0]]
+            minor_into_arterial[c] = arterial_row[c[1]] if a[0] == c[0] else arterial_col[c[0]]
+        for k in range(1, n):
+            t = k / n
+            xy = pa + (pc - pa) * t
+            dist_a, dist_c = t * length, (1 - t) * length
+            tags: dict[str, str] = {}
+            if min(dist_a, dist_c) < config.node_spacing * 0.9:
+                end = a if dist_a < dist_c else c
+                if minor_into_arterial.get(end) and degree.get(end, 0) >= 3:
+                    tags = {"highway": "stop"}
+                elif arterial:
+                    tags = {"highway": "crossing", "crossing": "marked"}
+            counts["stops"] += tags.get("highway") == "stop"
+            counts["crossings"] += tags.get("highway") == "crossing"
+            refs.append(b.node(xy, tags))
+        refs.append(junction_ids[c])
+        if arterial:
+            tags = {"highway": "primary" if a[1] == c[1] else "secondary", "lanes": "4", "sidewalk": "both",
+                    "name": f"Arterial {len(b.ways) + 1}"}
+        else:
+            tags = {"highway": "residential", "lanes": "2", "sidewalk": "both", "name": f"Street {len(b.ways) + 1}"}
+            if rng.random() < config.oneway_probability:
+                tags.update(oneway="yes", lanes="1")
+        b.way(refs, tags)
+        counts["ways"] += 1
+
+    # dead ends: short stubs off residential junctions
+    keys = [k for k in grid if 0 < k[0] < nx_ - 1 and 0 < k[1] < ny_ - 1]
+    for key in rng.permutation(len(keys))[: config.dead_ends]:
+        start = grid[keys[key]]
+        direction = rng.normal(0, 1, 2)
+        direction /= np.linalg.norm(direction)
+        end = start + direction * rng.uniform(25, 45)
+        mid = (start + end) / 2
+        b.way([junction_ids[keys[key]], b.node(mid), b.node(end)],
+              {"highway": "residential", "lanes": "2", "sidewalk": "both", "name": "Dead End"})
+        counts["ways"] += 1
+        counts["dead_ends"] += 1
+
+    # parks in a few blocks
+    for _ in range(max(1, config.blocks_x * config.blocks_y // 8)):
+        i, j = int(rng.integers(0, nx_ - 1)), int(rng.integers(0, ny_ - 1))
+        corners = [grid[(i, j)], grid[(i + 1, j)], grid[(i + 1, j + 1)], grid[(i, j + 1)]]
+        centre = np.mean(corners, axis=0)
+        ring = [b.node(centre + (p - centre) * 0.7) for p in corners]
+        b.way([*ring, ring[0]], {"leisure": "park", "name": "Park"})
+        counts["parks"] += 1
+
+    Path(path).write_text(b.xml())
+    counts["nodes"] = len(b.nodes)
+    return counts
