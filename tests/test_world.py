@@ -51,7 +51,8 @@ def test_crop_is_the_world_through_the_pixel_transform() -> None:
     config = WorldConfig(resolution=0.2)
     raster = rng.integers(0, 6, (600, 700)).astype(np.uint8)
     world = World(config, raster, np.array([-50.0, 40.0]), DisplacementField(0.0, 100.0, 0))
-    for position, yaw in ((np.array([20.0, -20.0]), 0.0), (np.array([15.3, -18.7]), 0.913), (np.array([30.1, -30.0]), -2.5)):
+    poses = ((np.array([20.0, -20.0]), 0.0), (np.array([15.3, -18.7]), 0.913), (np.array([30.1, -30.0]), -2.5))
+    for position, yaw in poses:
         crop = world.crop(position, yaw, size=120)
         centres = ego_to_map(crop_pixel_centres(120, 0.2).reshape(-1, 2), position, yaw)
         direct = world.classes_at(centres).reshape(120, 120)
