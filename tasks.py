@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Set-up and the two jobs of the README, on a machine with nothing but Python 3.11 and pip.
 
-    python3 tasks.py main   # make .venv, install, then: write the demo dataset, train, evaluate
+    python3 tasks.py main   # make .venv, install, then: generate from the Helsinki map, train, evaluate
     python3 tasks.py test   # make .venv, install, then: the whole test suite (extra args go to pytest)
 
 The virtual environment is (re)installed whenever pyproject.toml changes.
@@ -21,10 +21,11 @@ VENV = ROOT / ".venv"
 BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 PY = BIN / "python"
 
-DEMO_DATA = ROOT / "data" / "demo"
+DEMO_DATA = ROOT / "data" / "helsinki"
 DEMO_CACHE = ROOT / "data" / "cache"
-DEMO_RUN = ROOT / "runs" / "demo"
-DEMO_EPOCHS = os.environ.get("TRIDENTNET_DEMO_EPOCHS", "30")
+DEMO_RUN = ROOT / "runs" / "helsinki-stpf"
+DEMO_SAMPLES = os.environ.get("TRIDENTNET_DEMO_SAMPLES", "4000")
+DEMO_EPOCHS = os.environ.get("TRIDENTNET_DEMO_EPOCHS", "10")
 
 
 def run(*args: str | Path) -> None:
@@ -50,10 +51,11 @@ def setup() -> None:
 
 
 def main_job() -> None:
-    """The demo: until the OSM generator lands, the synthetic junction dataset."""
+    """Generate a dataset from the embedded Helsinki map, train TridentNetV2-STPF on it, evaluate it."""
     cli = BIN / "tridentnet"
-    if not (DEMO_DATA / "test").exists():
-        run(cli, "dataset", "fixture", "--out", DEMO_DATA)
+    if not (DEMO_DATA / "meta.json").exists():
+        run(cli, "generate", "--map", "helsinki", "--out", DEMO_DATA, "--preset", "nominal", "--samples", DEMO_SAMPLES,
+            "--seed", "0")
     run(cli, "dataset", "info", DEMO_DATA)
     run(cli, "train", "--data", DEMO_DATA, "--model", "tridentnet_v2", "--variant", "stpf", "--epochs", DEMO_EPOCHS,
         "--out", DEMO_RUN, "--cache-dir", DEMO_CACHE, "--accelerator", "auto", "--devices", "1")

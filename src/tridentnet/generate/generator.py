@@ -43,6 +43,7 @@ class GeneratorConfig:
     samples: dict[str, int] = field(default_factory=lambda: dict(zip(SPLITS, PRESETS["nominal"], strict=True)))
     seed: int = 0
     min_route_m: float = 150.0
+    max_route_m: float = 900.0  # shorter drives: more of them, more variety per sample
     split_buffer_m: float = 40.0
     world: WorldConfig = field(default_factory=WorldConfig)
     drive: DriveConfig = field(default_factory=DriveConfig)
@@ -125,7 +126,8 @@ def _pick_route(split: str, k: int, split_rule: RegionSplit) -> Route | None:
                 route = Route(nodes, road_map.node_xy(nodes), first.length + second.length)
         except TridentError:
             continue
-        if route.length >= config.min_route_m and (split_rule.region(route.xy) == split).all():
+        if (config.min_route_m <= route.length <= config.max_route_m
+                and (split_rule.region(route.xy) == split).all()):
             return route
     return None
 

@@ -124,7 +124,8 @@ class _Reader:
                     self.locations[n.ref] = (n.location.lat, n.location.lon)
             refs = [r for r in refs if r in self.locations]
             if len(refs) >= 2:
-                sidewalk = tags.get("sidewalk", "") not in ("no", "none", "") or highway.removesuffix("_link") in URBAN
+                tag = tags.get("sidewalk", "")
+                sidewalk = tag not in ("no", "none", "separate") if tag else highway.removesuffix("_link") in URBAN
                 self.ways.append(Way(w.id, refs, highway, _lanes(tags, highway), _oneway(tags, highway), sidewalk))
             return
         coords = [(n.location.lat, n.location.lon) for n in w.nodes if n.location.valid()]
