@@ -55,7 +55,7 @@ def main_job() -> None:
     cli = BIN / "tridentnet"
     if not (DEMO_DATA / "meta.json").exists():
         run(cli, "generate", "--map", "helsinki", "--out", DEMO_DATA, "--preset", "nominal", "--samples", DEMO_SAMPLES,
-            "--seed", "0")
+            "--sample-every", "4", "--seed", "0")
     run(cli, "dataset", "info", DEMO_DATA)
     run(cli, "train", "--data", DEMO_DATA, "--model", "tridentnet_v2", "--variant", "stpf", "--epochs", DEMO_EPOCHS,
         "--out", DEMO_RUN, "--cache-dir", DEMO_CACHE, "--accelerator", "auto", "--devices", "1")

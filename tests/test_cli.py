@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -116,3 +117,33 @@ def test_user_errors_are_one_line_without_traceback(tmp_path: Path, fixture_data
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in result.stderr, (args, result.stderr)
     assert not (tmp_path / "r").exists()  # nothing half-written for a bad dataset
+
+
+def test_show_draws_a_sample_with_predictions(trained: Path, fixture_dataset: Path, shared_cache: Path,
+                                              tmp_path: Path) -> None:
+    from PIL import Image
+
+    out = tmp_path / "pics" / "sample.png"
+    assert main(["show", str(fixture_dataset), "--index", "3", "--out", str(out), "--checkpoint",
+                 str(trained / "checkpoints" / "last.ckpt"), "--cache-dir", str(shared_cache)]) == 0
+    with Image.open(out) as image:
+        assert image.size == (800, 800)
+        pixels = np.asarray(image.convert("RGB")).reshape(-1, 3)
+    assert ((pixels == [0, 255, 0]).all(1)).any()  # the ground truth is drawn
+    assert main(["show", str(fixture_dataset), "--index", "99999", "--out", str(out), "--cache-dir",
+                 str(shared_cache)]) == 2
+
+
+def test_route_and_generate_from_the_command_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    small = Path(__file__).parent / "fixtures" / "small.osm"
+    assert main(["route", "--map", str(small), "--from", "1", "--to", "4", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["nodes"] == [1, 7, 2, 4]
+    assert main(["route", "--map", str(small), "--from", "1", "--to", "10"]) == 2
+    assert "unreachable" in capsys.readouterr().err
+    assert main(["generate", "--map", str(tmp_path / "none.osm"), "--out", str(tmp_path / "d")]) == 2
+    assert not (tmp_path / "d").exists()
+    town = tmp_path / "town.osm"
+    assert main(["town", "--out", str(town), "--blocks", "3"]) == 0
+    assert main(["generate", "--map", str(town), "--out", str(tmp_path / "d"), "--samples", "40",
+                 "--workers", "1"]) == 0
+    assert "train 27 samples" in capsys.readouterr().out

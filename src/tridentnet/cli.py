@@ -168,7 +168,7 @@ def cmd_generate(args: argparse.Namespace) -> None:
     from tridentnet.generate.generator import generate, preset_config
     from tridentnet.maps import resolve_map
 
-    config = preset_config(args.preset, args.samples, args.seed)
+    config = preset_config(args.preset, args.samples, args.seed, args.sample_every)
     meta = generate(resolve_map(args.map), Path(args.out), config, workers=args.workers)
     counts = ", ".join(f"{split} {c['samples']} samples in {c['drives']} drives" for split, c in meta["counts"].items())
     print(f"wrote {args.out}: {counts}")
@@ -225,6 +225,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default="nominal", choices=("nominal", "intersection"))
     p.add_argument("--samples", type=int, help="total samples (train + test in the preset's ratio)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sample-every", type=_positive_int, default=1,
+                   help="every n-th 10 Hz frame is a sample (fewer near copies); the rest only carry poses")
     p.add_argument("--workers", type=int, default=0, help="processes (default: all cores)")
     p.set_defaults(func=cmd_generate)
 

@@ -98,21 +98,17 @@ def crop_affine(
 ) -> np.ndarray:
     """2 x 3 affine taking crop pixel coordinates (col, row) to world-raster pixel coordinates (col, row).
 
-    The world raster is north-up: world pixel (row, col) covers x in [x0 + col r, x0 + (col + 1) r) and
-    y in (y1 - (row + 1) r, y1 - row r], with ``world_origin`` = (x0, y1), its top-left corner. Used with
-    ``cv2.warpAffine(..., flags=WARP_INVERSE_MAP)``: one warp makes an ego-centric crop.
+    The world raster is north-up: world pixel (row, col) covers x in [x0 + col w, x0 + (col + 1) w) and
+    y in (y1 - (row + 1) w, y1 - row w], with ``world_origin`` = (x0, y1) its top-left corner. Use it with
+    ``cv2.warpAffine(..., flags=WARP_INVERSE_MAP)``: one warp makes an ego-centric crop whose pixels follow
+    :func:`pixel_to_ego` exactly. Coordinates are OpenCV's (pixel k's centre at k).
     """
     c, s = np.cos(yaw), np.sin(yaw)
-    # crop pixel centre (col + 0.5, row + 0.5) -> ego: x = (S/2 - row - 0.5) r, y = (S/2 - col - 0.5) r
-    # ego -> map: X = px + c x - s y, Y = py + s x + c y; map -> world continuous index (centre at k + 0.5)
-    half = size / 2.0
-    r, w = resolution, world_resolution
-    # x = r (half - row') and y = r (half - col') with row' = row + 0.5, col' = col + 0.5
-    # X = px + c r (half - row') - s r (half - col');  Y = py + s r (half - row') + c r (half - col')
-    # world col' = (X - x0) / w, world row' = (y1 - Y) / w   (primes: pixel-centre coordinates)
-    ax = np.array([s * r, -c * r, position[0] + (c - s) * r * half - world_origin[0]]) / w  # col' from (col', row', 1)
-    ay = -np.array([-c * r, -s * r, position[1] + (s + c) * r * half - world_origin[1]]) / w  # row'
-    m = np.stack([ax, ay])  # maps (col', row', 1) -> (wcol', wrow')
-    # shift from pixel-centre coordinates (k + 0.5) to OpenCV's (k): subtract 0.5 on both sides
-    m[:, 2] += m[:, 0] * 0.5 + m[:, 1] * 0.5 - 0.5
+    r, w, half = resolution, world_resolution, size / 2.0
+    # With u = col + 1/2, v = row + 1/2 (centre coordinates): ego x = r (half - v), y = r (half - u);
+    # map X = px + c x - s y, Y = py + s x + c y; world centre coordinates U = (X - x0) / w, V = (y1 - Y) / w.
+    to_u = np.array([s * r, -c * r, position[0] + (c - s) * r * half - world_origin[0]]) / w
+    to_v = np.array([c * r, s * r, world_origin[1] - position[1] - (s + c) * r * half]) / w
+    m = np.stack([to_u, to_v])  # (U, V) from (u, v, 1)
+    m[:, 2] += 0.5 * (m[:, 0] + m[:, 1]) - 0.5  # from centre coordinates to OpenCV's on both sides
     return m

@@ -44,13 +44,14 @@ class GeneratorConfig:
     seed: int = 0
     min_route_m: float = 150.0
     max_route_m: float = 900.0  # shorter drives: more of them, more variety per sample
+    sample_every: int = 1  # every n-th frame (10 Hz) is a sample, the others only carry poses
     split_buffer_m: float = 40.0
     world: WorldConfig = field(default_factory=WorldConfig)
     drive: DriveConfig = field(default_factory=DriveConfig)
     sample: SampleConfig = field(default_factory=SampleConfig)
 
 
-def preset_config(preset: str, samples: int | None = None, seed: int = 0) -> GeneratorConfig:
+def preset_config(preset: str, samples: int | None = None, seed: int = 0, sample_every: int = 1) -> GeneratorConfig:
     if preset not in PRESETS:
         raise TridentError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
     train, test = PRESETS[preset]
@@ -59,8 +60,10 @@ def preset_config(preset: str, samples: int | None = None, seed: int = 0) -> Gen
             raise TridentError("--samples must be at least 2")
         train = int(round(samples * train / (train + test)))
         test = samples - train
+    if sample_every < 1:
+        raise TridentError("--sample-every must be at least 1")
     return GeneratorConfig(preset=preset, samples={"train": train, "test": test}, seed=seed,
-                           world=WorldConfig(seed=seed))
+                           sample_every=sample_every, world=WorldConfig(seed=seed))
 
 
 @dataclass(frozen=True)
@@ -145,6 +148,7 @@ def _generate_drive(task: tuple[str, int, str, RegionSplit]) -> tuple[int, int]:
     is_sample = np.ones(len(drive.time), bool)
     if config.preset == "intersection":
         is_sample = np.array([junction != "none" for _, junction in labels])
+    is_sample &= np.arange(len(is_sample)) % config.sample_every == 0
     write_drive(Path(tmp), _STATE["map"], _STATE["world"], route, drive, is_sample, _STATE["roads"],
                 _STATE["raster_origin"], config.sample, labels)
     return k, int(_counted(drive, is_sample).sum())

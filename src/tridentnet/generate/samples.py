@@ -148,6 +148,8 @@ def write_drive(out: Path, road_map: RoadMap, world: World, route: Route, drive:
             "junction": labels[i][1],
         }
         (out / "graphs" / f"{i}.json").write_text(json.dumps(graph))
+        if not is_sample[i]:
+            continue  # a context frame: its pose serves the targets, the loader reads no image of it
         crop = world.crop(drive.position[i], float(drive.heading[i]), config.crop_size)
         save_indexed_png(out / "semantic" / f"{i}.png", crop)
         m = crop_affine(gps, float(drive.imu_heading[i]), config.raster_size, config.raster_resolution, raster_origin,
