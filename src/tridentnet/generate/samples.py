@@ -13,6 +13,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import networkx as nx
@@ -106,7 +107,7 @@ def junction_label(road_map: RoadMap, route: Route, route_s: np.ndarray, s_now: 
 def write_drive(out: Path, road_map: RoadMap, world: World, route: Route, drive: Drive, is_sample: np.ndarray,
                 roads: np.ndarray, raster_origin: np.ndarray, config: SampleConfig, labels: list[tuple[str, str]],
                 ) -> None:
-    """Write every frame of a drive to ``out`` (graphs/, semantic/, routed/)."""
+    """Write every frame of a drive to ``out``: graphs/<i>.json for all, and for samples semantic/ and routed/."""
     nodes, feats, index = plan_nodes(road_map, route, config.max_node_spacing)
     # arc position of every plan node along the drive: a route that passes a place twice (a U-turn at a dead
     # end) is never matched to the wrong visit
@@ -115,48 +116,60 @@ def write_drive(out: Path, road_map: RoadMap, world: World, route: Route, drive:
     for folder in ("graphs", "semantic", "routed"):
         (out / folder).mkdir(parents=True, exist_ok=True)
     for i in range(len(drive.time)):
-        gps = drive.gps[i]
-        near = np.flatnonzero(np.abs(nodes_s - drive.path_s[i]) <= MATCH_WINDOW_M)
-        if len(near) == 0:
-            near = np.array([int(np.argmin(np.abs(nodes_s - drive.path_s[i])))])
-        closest = int(near[np.argmin(np.linalg.norm(nodes[near] - gps, axis=1))])
-        # the waypoint's own orientation: the route's tangent there (previous to next node)
-        a, b = max(0, closest - 1), min(len(nodes) - 1, closest + 1)
-        heading = math.atan2(*(nodes[b] - nodes[a])[::-1])
-        past = list(range(max(0, closest - config.traversed + 1), closest + 1))
-        future = list(range(closest + 1, min(len(nodes), closest + 1 + config.planned)))
-        ids = past + future
-        rel = map_to_ego(nodes[ids], gps, heading)
-        loc = drive.localisation[i]
-        lat, lon = road_map.frame.to_latlon(gps)
-        graph = {
-            "pose": [float(loc[0]), float(loc[1]), 0.0, *map(float, quaternion_from_yaw(float(loc[2])))],
-            "speed": round(float(drive.speed[i]), 4),
-            "timestamp": round(1.7e9 + float(drive.time[i]), 3),
-            "road_network": {"nodes": {str(k): {"pose": [round(float(p[0]), 4), round(float(p[1]), 4), 0.0]}
-                                       for k, p in zip(ids, rel, strict=True)}},
-            "traversed_path": past,
-            "planned_path": future,
-            "stops": [k for k in ids if FEATURE_STOP in feats[k]],
-            "signals": [k for k in ids if FEATURE_SIGNAL in feats[k]],
-            "crossings": [k for k in ids if FEATURE_CROSSING in feats[k]],
-            "is_sample": bool(is_sample[i]),
-            "true_pose": [float(drive.position[i, 0]), float(drive.position[i, 1]), float(drive.heading[i])],
-            "gps_latlon": [float(lat), float(lon)],
-            "imu_heading": float(drive.imu_heading[i]),
-            "maneuver": labels[i][0],
-            "junction": labels[i][1],
-        }
+        graph = _plan_graph(nodes, nodes_s, feats, drive.gps[i], float(drive.path_s[i]), config)
+        graph.update(_frame_record(road_map, drive, i, bool(is_sample[i]), labels[i]))
         (out / "graphs" / f"{i}.json").write_text(json.dumps(graph))
         if not is_sample[i]:
             continue  # a context frame: its pose serves the targets, the loader reads no image of it
         crop = world.crop(drive.position[i], float(drive.heading[i]), config.crop_size)
         save_indexed_png(out / "semantic" / f"{i}.png", crop)
-        m = crop_affine(gps, float(drive.imu_heading[i]), config.raster_size, config.raster_resolution, raster_origin,
-                        config.raster_resolution)
+        m = crop_affine(drive.gps[i], float(drive.imu_heading[i]), config.raster_size, config.raster_resolution,
+                        raster_origin, config.raster_resolution)
         plan_img = cv2.warpAffine(raster, m, (config.raster_size, config.raster_size),
                                   flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
         save_indexed_png(out / "routed" / f"{i}.png", plan_img, RASTER_COLOURS)
+
+
+def _plan_graph(nodes: np.ndarray, nodes_s: np.ndarray, feats: list[set[str]], gps: np.ndarray, s_ego: float,
+                config: SampleConfig) -> dict[str, Any]:
+    """The plan graph of one frame: nodes around the route waypoint closest to the GPS position, relative to it
+    and rotated by the route's orientation there."""
+    near = np.flatnonzero(np.abs(nodes_s - s_ego) <= MATCH_WINDOW_M)
+    if len(near) == 0:
+        near = np.array([int(np.argmin(np.abs(nodes_s - s_ego)))])
+    closest = int(near[np.argmin(np.linalg.norm(nodes[near] - gps, axis=1))])
+    a, b = max(0, closest - 1), min(len(nodes) - 1, closest + 1)  # the route's tangent at the waypoint
+    heading = math.atan2(*(nodes[b] - nodes[a])[::-1])
+    past = list(range(max(0, closest - config.traversed + 1), closest + 1))
+    future = list(range(closest + 1, min(len(nodes), closest + 1 + config.planned)))
+    ids = past + future
+    rel = map_to_ego(nodes[ids], gps, heading)
+    return {
+        "road_network": {"nodes": {str(k): {"pose": [round(float(p[0]), 4), round(float(p[1]), 4), 0.0]}
+                                   for k, p in zip(ids, rel, strict=True)}},
+        "traversed_path": past,
+        "planned_path": future,
+        "stops": [k for k in ids if FEATURE_STOP in feats[k]],
+        "signals": [k for k in ids if FEATURE_SIGNAL in feats[k]],
+        "crossings": [k for k in ids if FEATURE_CROSSING in feats[k]],
+    }
+
+
+def _frame_record(road_map: RoadMap, drive: Drive, i: int, is_sample: bool, label: tuple[str, str]) -> dict[str, Any]:
+    """Pose (localisation, from which the loader builds targets), speed and the per-sample metadata."""
+    loc = drive.localisation[i]
+    lat, lon = road_map.frame.to_latlon(drive.gps[i])
+    return {
+        "pose": [float(loc[0]), float(loc[1]), 0.0, *map(float, quaternion_from_yaw(float(loc[2])))],
+        "speed": round(float(drive.speed[i]), 4),
+        "timestamp": round(1.7e9 + float(drive.time[i]), 3),
+        "is_sample": is_sample,
+        "true_pose": [float(drive.position[i, 0]), float(drive.position[i, 1]), float(drive.heading[i])],
+        "gps_latlon": [float(lat), float(lon)],
+        "imu_heading": float(drive.imu_heading[i]),
+        "maneuver": label[0],
+        "junction": label[1],
+    }
 
 
 def drive_labels(road_map: RoadMap, route: Route, drive: Drive, horizon: float) -> list[tuple[str, str]]:
