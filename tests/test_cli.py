@@ -76,6 +76,8 @@ def test_evaluate_prints_table_and_writes_json(trained: Path, fixture_dataset: P
     printed = capsys.readouterr().out
     for column in ("ADE_FULL", "ADE_HALF", "FDE", "MDE", "DAC_FULL", "DAC_HALF", "MIN_ADE_12", "NLL"):
         assert column in printed
+    assert main(["evaluate", "--checkpoint", str(trained / "model.safetensors"), "--data", str(fixture_dataset),
+                 "--cache-dir", str(shared_cache), "--json", str(tmp_path / "same.json")]) == 0
     report = json.loads(out.read_text())
     results = report["results"]
     assert set(results) == {"TridentNetV2-STPF", "follow the plan", "constant velocity"}
@@ -83,6 +85,8 @@ def test_evaluate_prints_table_and_writes_json(trained: Path, fixture_dataset: P
     assert 0.0 <= model["dac_full"] <= model["dac_half"] <= 1.0
     assert model["min_ade_12"] <= model["min_ade_1"] + 1e-9 and model["ade_half"] >= 0
     assert report["samples"] > 0
+    last_epoch = json.loads((tmp_path / "same.json").read_text())["results"]["TridentNetV2-STPF"]
+    assert set(last_epoch) == set(model)  # the exported weights evaluate like a checkpoint
 
 
 def test_raster_baseline_trains_and_evaluates(fixture_dataset: Path, shared_cache: Path, tmp_path: Path,

@@ -63,9 +63,10 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
 def format_table(results: dict[str, dict[str, float]], columns: tuple[str, ...]) -> str:
     """An aligned text table: one row per method, the given metric columns ('-' where absent)."""
     width = max(len(name) for name in results) + 2
-    lines = ["Method".ljust(width) + "".join(c.upper().rjust(12) for c in columns)]
+    cell = {c: max(12, len(c) + 2) for c in columns}
+    lines = ["Method".ljust(width) + "".join(c.upper().rjust(cell[c]) for c in columns)]
     for name, values in results.items():
-        cells = "".join((f"{values[c]:.6f}" if c in values else "-").rjust(12) for c in columns)
+        cells = "".join((f"{values[c]:.6f}" if c in values else "-").rjust(cell[c]) for c in columns)
         lines.append(name.ljust(width) + cells)
     return "\n".join(lines)
 

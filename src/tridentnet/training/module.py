@@ -15,6 +15,7 @@ from tridentnet.config import from_dict, to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.metrics import TrajectoryMetrics
 from tridentnet.models import ModelConfig, TrajectoryGenerator, build_model
+from tridentnet.models.io import load_model
 
 CHECKPOINT_KIND = "tridentnet"
 
@@ -71,10 +72,15 @@ def loader_for(model: ModelConfig, base: LoaderConfig | None = None) -> LoaderCo
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> TrajectoryModule:
-    """A trained module from a Lightning checkpoint; a clear error for anything else."""
+    """A trained module from a Lightning checkpoint or a ``model.safetensors``; a clear error for anything else."""
     path = Path(path)
     if not path.is_file():
         raise TridentError(f"{path}: no such checkpoint")
+    if path.suffix == ".safetensors":  # exported weights with their config (RUN/model.safetensors)
+        net = load_model(path)
+        module = TrajectoryModule(model=net.config.to_dict())
+        module.net.load_state_dict(net.state_dict())
+        return module.to(map_location).eval()
     try:
         raw = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as err:  # noqa: BLE001 - any unreadable file is the user's to fix
