@@ -45,10 +45,11 @@ def _is_segment(path: Path) -> bool:
     return (path / GRAPHS).is_dir()
 
 
-def find_segments(split_dir: Path) -> list[Segment]:
-    """Segments of a split, sorted by name; each must have graphs/ and semantic/."""
+def find_segments(split_dir: Path, names: list[str] | None = None) -> list[Segment]:
+    """Segments of a split (or just those ``names``), sorted by name; each must have graphs/ and semantic/."""
     segments = []
-    for path in sorted(p for p in split_dir.iterdir() if p.is_dir() and _is_segment(p)):
+    candidates = [split_dir / n for n in names] if names is not None else list(split_dir.iterdir())
+    for path in sorted(p for p in candidates if p.is_dir() and _is_segment(p)):
         if not (path / SEMANTIC).is_dir():
             raise TridentError(f"{path}: has graphs/ but no semantic/ folder")
         indices = []

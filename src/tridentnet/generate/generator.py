@@ -7,6 +7,7 @@ processes; the same map, preset and seed give the same bytes.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -22,10 +23,11 @@ from tqdm.auto import tqdm
 
 from tridentnet import TridentError, __version__
 from tridentnet.data.config import LoaderConfig
-from tridentnet.data.targets import segment_targets
+from tridentnet.data.layout import find_segments
+from tridentnet.data.meta import Conventions
+from tridentnet.data.scan import scan_segments
 from tridentnet.drive.config import DriveConfig
 from tridentnet.drive.simulator import simulate
-from tridentnet.frames import yaw_from_quaternion
 from tridentnet.generate.samples import SampleConfig, drive_labels, road_raster, write_drive
 from tridentnet.maps import ODBL_NOTICE
 from tridentnet.osm.ingest import RoadMap, read_map
@@ -33,6 +35,7 @@ from tridentnet.osm.planner import Planner, Route
 from tridentnet.world.config import WorldConfig
 from tridentnet.world.render import build_world
 
+GENERATED_CONVENTIONS = Conventions(heading_offset_deg=0.0, node_frame="ego", channel_order="RGB")
 PRESETS = {"nominal": (6128, 2864), "intersection": (2924, 1506)}
 SPLITS = ("train", "test")
 
@@ -151,33 +154,22 @@ def _generate_drive(task: tuple[str, int, str, RegionSplit]) -> tuple[int, int]:
     is_sample &= np.arange(len(is_sample)) % config.sample_every == 0
     write_drive(Path(tmp), _STATE["map"], _STATE["world"], route, drive, is_sample, _STATE["roads"],
                 _STATE["raster_origin"], config.sample, labels)
-    return k, int(_counted(drive, is_sample).sum())
+    return k, len(_loader_samples(Path(tmp)))
 
 
-def _counted(drive: Any, is_sample: np.ndarray) -> np.ndarray:
-    """Which frames the loader will read as samples (the loader's own rule)."""
-    loader = LoaderConfig()
-    _, ok, _ = segment_targets(drive.localisation[:, :2], drive.localisation[:, 2], loader.horizon, loader.spacing,
-                               loader.densify)
-    return ok & (np.round(drive.speed, 4) > loader.min_speed) & is_sample
+def _loader_samples(segment: Path) -> list[int]:
+    """The frames of a written drive that the loader reads as samples (by the loader's own scan)."""
+    scan = scan_segments(find_segments(segment.parent, [segment.name]), GENERATED_CONVENTIONS, LoaderConfig())
+    return scan.sample
 
 
 def _trim(segment: Path, keep: int) -> None:
     """Mark samples beyond the first ``keep`` as context frames (so a split has its exact size)."""
-    files = sorted((segment / "graphs").glob("*.json"), key=lambda p: int(p.stem))
-    graphs = [json.loads(f.read_text()) for f in files]
-    poses = np.array([g["pose"] for g in graphs])
-    loader = LoaderConfig()
-    _, ok, _ = segment_targets(poses[:, :2], yaw_from_quaternion(poses[:, 3:7]), loader.horizon, loader.spacing,
-                               loader.densify)
-    seen = 0
-    for f, g, full in zip(files, graphs, ok, strict=True):
-        counted = full and g["speed"] > loader.min_speed and g["is_sample"]
-        if counted:
-            seen += 1
-            if seen > keep:
-                g["is_sample"] = False
-                f.write_text(json.dumps(g))
+    for j in _loader_samples(segment)[keep:]:
+        path = segment / "graphs" / f"{j}.json"
+        graph = json.loads(path.read_text())
+        graph["is_sample"] = False
+        path.write_text(json.dumps(graph))
 
 
 def generate(map_path: Path, out: Path, config: GeneratorConfig, workers: int = 0) -> dict[str, Any]:
@@ -207,8 +199,8 @@ def generate(map_path: Path, out: Path, config: GeneratorConfig, workers: int = 
         "generator": {"name": "tridentnet generate", "version": __version__, "preset": config.preset,
                       "seed": config.seed, "map": {"file": Path(map_path).name, "sha256": road_map.sha256},
                       "config": asdict(config)},
-        "conventions": {"heading_offset_deg": 0.0, "node_frame": "ego", "channel_order": "RGB",
-                        "resolution": config.world.resolution, "raster_resolution": config.sample.raster_resolution},
+        "conventions": asdict(dataclasses.replace(GENERATED_CONVENTIONS, resolution=config.world.resolution,
+                                                  raster_resolution=config.sample.raster_resolution)),
         "split": split_rule.describe(),
         "counts": counts,
     }

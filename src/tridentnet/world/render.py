@@ -164,11 +164,8 @@ def _crosswalks(canvas: _Canvas, road_map: RoadMap, world: World, config: WorldC
         for i, node in enumerate(way.nodes):
             if FEATURE_CROSSING not in road_map.features.get(node, ()):
                 continue
-            a, b = way.nodes[max(0, i - 1)], way.nodes[min(len(way.nodes) - 1, i + 1)]
-            if a == b:
-                continue
-            pts = world.true_points(road_map.node_xy([a, node, b]) if a != node and b != node
-                                    else road_map.node_xy([a, b]))
+            ids = list(dict.fromkeys(way.nodes[max(0, i - 1) : i + 2]))  # the node and its neighbours
+            pts = world.true_points(road_map.node_xy(ids))
             centre = world.true_points(road_map.xy[node][None])[0]
             t = tangents(pts)[np.argmin(np.linalg.norm(pts - centre, axis=1))]
             n = np.array([-t[1], t[0]])
