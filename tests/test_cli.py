@@ -93,7 +93,7 @@ def test_raster_baseline_trains_and_evaluates(fixture_dataset: Path, shared_cach
                                               capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["train", "--data", str(fixture_dataset), "--model", "tridentnet", "--out", str(tmp_path),
                  "--epochs", "1", "--accelerator", "cpu", "--devices", "1", "--limit-train-batches", "2",
-                 "--limit-val-batches", "1", "--cache-dir", str(shared_cache)]) == 0
+                 "--limit-val-batches", "1", "--cache-dir", str(shared_cache), "--num-workers", "1"]) == 0
     assert main(["evaluate", "--checkpoint", str(tmp_path / "checkpoints" / "last.ckpt"), "--data",
                  str(fixture_dataset), "--cache-dir", str(shared_cache)]) == 0
     assert "TridentNet (raster)" in capsys.readouterr().out

@@ -190,3 +190,13 @@ def test_densify_spacing() -> None:
     steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
     assert steps.max() <= 0.2 + 1e-9
     np.testing.assert_allclose(points[index], positions)
+
+
+def test_split_cache_pickles_without_its_arrays(fixture_dataset: Path, shared_cache: Path) -> None:
+    import pickle
+
+    cache = open_split(fixture_dataset, "test", LoaderConfig(), shared_cache)
+    blob = pickle.dumps(TrajectoryDataset(cache))
+    assert len(blob) < 100_000  # the memory maps are reopened, not copied (spawned loader workers)
+    again = pickle.loads(blob)
+    np.testing.assert_array_equal(again[3]["semantic"].numpy(), TrajectoryDataset(cache)[3]["semantic"].numpy())

@@ -27,10 +27,20 @@ class SplitCache:
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self.info: dict[str, Any] = json.loads((self.path / "info.json").read_text())
+        self.arrays = self._open()
+
+    def _open(self) -> dict[str, np.ndarray]:
         names = ["semantic", "target", "history", "plan_xy", "plan_flags", "pose"]
         if self.info["has_raster"]:
             names.append("raster")
-        self.arrays = {name: np.load(self.path / f"{name}.npy", mmap_mode="r") for name in names}
+        return {name: np.load(self.path / f"{name}.npy", mmap_mode="r") for name in names}
+
+    def __getstate__(self) -> dict[str, Any]:  # data-loader workers reopen the maps instead of copying them
+        return {"path": self.path, "info": self.info}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.path, self.info = state["path"], state["info"]
+        self.arrays = self._open()
 
     def __len__(self) -> int:
         return int(self.info["samples"])
