@@ -66,6 +66,9 @@ def test_resume_refuses_another_models_checkpoint(trained: Path, fixture_dataset
                      "--resume", str(trained / "checkpoints" / "last.ckpt"))
     assert result.returncode == 2 and "holds a TridentNetV2-STPF model" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+    result = run_cli("train", "--data", str(fixture_dataset), "--out", str(tmp_path / "r"),
+                     "--resume", str(trained / "checkpoints" / "best.ckpt"))
+    assert result.returncode == 2 and "weights only" in result.stderr
 
 
 def test_evaluate_prints_table_and_writes_json(trained: Path, fixture_dataset: Path, shared_cache: Path,

@@ -71,16 +71,11 @@ def loader_for(model: ModelConfig, base: LoaderConfig | None = None) -> LoaderCo
                                traversed=model.graph.traversed, planned=model.graph.planned)
 
 
-def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> TrajectoryModule:
-    """A trained module from a Lightning checkpoint or a ``model.safetensors``; a clear error for anything else."""
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """The contents of a tridentnet Lightning checkpoint; a clear error for any other file."""
     path = Path(path)
     if not path.is_file():
         raise TridentError(f"{path}: no such checkpoint")
-    if path.suffix == ".safetensors":  # exported weights with their config (RUN/model.safetensors)
-        net = load_model(path)
-        module = TrajectoryModule(model=net.config.to_dict())
-        module.net.load_state_dict(net.state_dict())
-        return module.to(map_location).eval()
     try:
         raw = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as err:  # noqa: BLE001 - any unreadable file is the user's to fix
@@ -88,6 +83,19 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     hparams = raw.get("hyper_parameters", {}) if isinstance(raw, dict) else {}
     if hparams.get("kind") != CHECKPOINT_KIND or "state_dict" not in raw:
         raise TridentError(f"{path}: not a tridentnet checkpoint")
+    return raw
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> TrajectoryModule:
+    """A trained module from a Lightning checkpoint or a ``model.safetensors``; a clear error for anything else."""
+    path = Path(path)
+    if path.suffix == ".safetensors" and path.is_file():  # exported weights with their config
+        net = load_model(path)
+        module = TrajectoryModule(model=net.config.to_dict())
+        module.net.load_state_dict(net.state_dict())
+        return module.to(map_location).eval()
+    raw = read_checkpoint(path)
+    hparams = raw["hyper_parameters"]
     module = TrajectoryModule(model=hparams["model"], optim=hparams.get("optim"))
     try:
         module.load_state_dict(raw["state_dict"])

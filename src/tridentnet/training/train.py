@@ -19,7 +19,7 @@ from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataModule
 from tridentnet.models import ModelConfig
 from tridentnet.models.io import save_model
-from tridentnet.training.module import OptimConfig, TrajectoryModule, load_checkpoint, loader_for
+from tridentnet.training.module import OptimConfig, TrajectoryModule, loader_for, read_checkpoint
 
 
 @dataclass(frozen=True)
@@ -62,12 +62,18 @@ def _loggers(out: Path) -> list[Logger]:
     return loggers
 
 
+class LastCheckpoint(ModelCheckpoint):
+    """``last.ckpt`` with optimizer and loop state, every epoch (its own class: its own state key)."""
+
+
 def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | None = None) -> L.Trainer:
     checkpoints = out / "checkpoints"
+    # periodic and best: weights and config (46 MB each); last: everything --resume needs (138 MB with Adam state)
     periodic = ModelCheckpoint(dirpath=checkpoints, filename="epoch{epoch:03d}", auto_insert_metric_name=False,
-                               every_n_epochs=config.checkpoint_every, save_top_k=-1, save_last=True)
+                               every_n_epochs=config.checkpoint_every, save_top_k=-1, save_weights_only=True)
     best = ModelCheckpoint(dirpath=checkpoints, filename="best", monitor="val/ade_full", mode="min",
-                           save_top_k=1, auto_insert_metric_name=False)
+                           save_top_k=1, auto_insert_metric_name=False, save_weights_only=True)
+    last = LastCheckpoint(dirpath=checkpoints, save_top_k=0, save_last=True, every_n_epochs=1)
     return L.Trainer(
         default_root_dir=out,
         max_epochs=config.epochs,
@@ -77,7 +83,7 @@ def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | N
         strategy=config.strategy,
         precision=config.precision,  # type: ignore[arg-type]
         logger=_loggers(out),
-        callbacks=[periodic, best, *(extra_callbacks or [])],
+        callbacks=[periodic, best, last, *(extra_callbacks or [])],
         limit_train_batches=config.limit_train_batches,
         limit_val_batches=config.limit_val_batches,
         log_every_n_steps=config.log_every_n_steps,
@@ -90,9 +96,12 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config:
           extra_callbacks: list[Any] | None = None) -> dict[str, Any]:
     """Train and return a summary (best checkpoint, its val metrics)."""
     if resume is not None:
-        resumed = load_checkpoint(resume).model_config
+        raw = read_checkpoint(resume)
+        resumed = ModelConfig.from_dict(raw["hyper_parameters"]["model"])
         if (resumed.model, resumed.variant) != (model.model, model.variant):
             raise TridentError(f"{resume}: holds a {resumed.name} model, not {model.name}")
+        if "optimizer_states" not in raw:
+            raise TridentError(f"{resume}: holds weights only; resume from RUN/checkpoints/last.ckpt")
     logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
     for noise in (".*LeafSpec.*", ".*smaller than the logging interval.*", ".*does not have many workers.*"):
         warnings.filterwarnings("ignore", message=noise)
