@@ -93,6 +93,14 @@ def crop_pixel_centres(size: int, resolution: float) -> np.ndarray:
     return pixel_to_ego(rows, cols, size, resolution)
 
 
+def map_to_raster(points: np.ndarray, origin: np.ndarray, resolution: float) -> np.ndarray:
+    """Continuous (col, row) coordinates, OpenCV's (pixel centres at integers), of map points (..., 2) in a
+    north-up raster whose top-left corner is ``origin`` = (x0, y1); the world convention of :func:`crop_affine`."""
+    points = np.asarray(points, dtype=np.float64)
+    return np.stack([(points[..., 0] - origin[0]) / resolution - 0.5, (origin[1] - points[..., 1]) / resolution - 0.5],
+                    -1)
+
+
 def crop_affine(
     position: np.ndarray, yaw: float, size: int, resolution: float, world_origin: np.ndarray, world_resolution: float
 ) -> np.ndarray:

@@ -143,6 +143,13 @@ class TrajectoryDataModule(L.LightningDataModule):
         self.train_split, self.val_split, self.test_split = train_split, val_split, test_split
         self.need_raster = need_raster
         self.datasets: dict[str, TrajectoryDataset] = {}
+        self._caches: dict[str, SplitCache] = {}
+
+    def _cache(self, split: str) -> SplitCache:
+        """A split's cache, opened (and built, the first time) once per process."""
+        if split not in self._caches:
+            self._caches[split] = open_split(self.root, split, self.config, self.cache_dir)
+        return self._caches[split]
 
     def _splits(self) -> list[str]:
         available = find_splits(self.root)
@@ -155,14 +162,14 @@ class TrajectoryDataModule(L.LightningDataModule):
     def prepare_data(self) -> None:
         """Build every split's cache (once per node) and check it suits the model."""
         for split in self._splits():
-            self._check(split, open_split(self.root, split, self.config, self.cache_dir))
+            self._check(split, self._cache(split))
 
     def _check(self, split: str, cache: SplitCache) -> None:
         if self.need_raster and not cache.info["has_raster"]:
             raise TridentError(f"{self.root}/{split}: the raster baseline needs routed/<j>.png in every segment")
 
     def _dataset(self, split: str, indices: np.ndarray | None = None) -> TrajectoryDataset:
-        cache = open_split(self.root, split, self.config, self.cache_dir)
+        cache = self._cache(split)
         self._check(split, cache)
         return TrajectoryDataset(cache, self.variant, indices)
 
@@ -175,8 +182,7 @@ class TrajectoryDataModule(L.LightningDataModule):
                 self.datasets["train"] = self._dataset(self.train_split)
                 self.datasets["val"] = self._dataset(self.val_split)
             else:
-                cache = open_split(self.root, self.train_split, self.config, self.cache_dir)
-                head, tail = split_tail(cache, self.config.val_fraction)
+                head, tail = split_tail(self._cache(self.train_split), self.config.val_fraction)
                 self.datasets["train"] = self._dataset(self.train_split, head)
                 self.datasets["val"] = self._dataset(self.train_split, tail)
         if stage in ("test", None):

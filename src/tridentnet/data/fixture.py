@@ -62,10 +62,6 @@ def classify(uv: np.ndarray) -> np.ndarray:
     return ids
 
 
-def _polyline(pieces: list[np.ndarray]) -> np.ndarray:
-    return np.concatenate(pieces)
-
-
 def lane_path(maneuver: str, arm: float, step: float = 0.05) -> np.ndarray:
     """Dense points (M, 2) of the right-lane centre through the junction, local frame, heading east first."""
     y0 = -LANE / 2
@@ -81,7 +77,7 @@ def lane_path(maneuver: str, arm: float, step: float = 0.05) -> np.ndarray:
     arc = centre + r * np.stack([np.sin(angles), -sign * np.cos(angles)], -1)
     exit_v = np.arange(centre[1], sign * arm, sign * step)
     exit_ = np.stack([np.full(len(exit_v), x_exit), exit_v], -1)
-    return _polyline([approach, arc, exit_])
+    return np.concatenate([approach, arc, exit_])
 
 
 def route_centreline(maneuver: str, arm: float, spacing: float) -> np.ndarray:

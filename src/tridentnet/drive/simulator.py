@@ -34,15 +34,11 @@ class Drive:
     route_s: np.ndarray  # (N,) arc position on the path of each route node (non-decreasing)
 
 
-def _edge_ways(road_map: RoadMap) -> dict[int, object]:
-    return {w.id: w for w in road_map.ways}
-
-
 def lane_path(road_map: RoadMap, world: World, route: Route, config: DriveConfig,
               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """The ego's path (M, 2) in the true world, every STEP metres, and the arc position (N,) along it closest
     to each route node."""
-    ways = _edge_ways(road_map)
+    ways = road_map.way_by_id
     centre, offsets, node_index = [], [], []
     for k, (a, b) in enumerate(zip(route.nodes[:-1], route.nodes[1:], strict=True)):
         way = ways[road_map.graph.edges[a, b]["way"]]
@@ -73,7 +69,7 @@ def lane_path(road_map: RoadMap, world: World, route: Route, config: DriveConfig
 def _lane_changes(road_map: RoadMap, route: Route, offset: np.ndarray, node_index: list[int], world: World,
                   config: DriveConfig, rng: np.random.Generator) -> np.ndarray:
     """On stretches of >= 2 lanes per direction, sometimes drive in the next lane to the left."""
-    ways = _edge_ways(road_map)
+    ways = road_map.way_by_id
     out = offset.copy()
     k = 0
     edges = list(zip(route.nodes[:-1], route.nodes[1:], strict=True))
@@ -95,7 +91,7 @@ def _lane_changes(road_map: RoadMap, route: Route, offset: np.ndarray, node_inde
 def speed_profile(road_map: RoadMap, route: Route, path: np.ndarray, s_nodes: np.ndarray, config: DriveConfig,
                   rng: np.random.Generator) -> tuple[np.ndarray, list[tuple[float, float]]]:
     """Speed (M,) along the path and the stops [(arc position, dwell seconds)]."""
-    ways = _edge_ways(road_map)
+    ways = road_map.way_by_id
     s = arc_length(path)
     limit = np.full(len(path), 8.0)
     for k, (a, b) in enumerate(zip(route.nodes[:-1], route.nodes[1:], strict=True)):

@@ -17,7 +17,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import networkx as nx
 import numpy as np
 from tqdm.auto import tqdm
 
@@ -107,8 +106,7 @@ def _init_worker(map_path: str, config: GeneratorConfig) -> None:
     r = config.sample.raster_resolution
     shape = (int(math.ceil((hi[1] - lo[1] + 2 * margin) / r)), int(math.ceil((hi[0] - lo[0] + 2 * margin) / r)))
     _STATE.update(map=road_map, world=world, planner=Planner(road_map), config=config,
-                  raster_origin=origin, roads=road_raster(road_map, origin, shape, config.sample),
-                  degree=dict(nx.Graph(road_map.graph.to_undirected()).degree()))
+                  raster_origin=origin, roads=road_raster(road_map, origin, shape, config.sample))
 
 
 def _pick_route(split: str, k: int, split_rule: RegionSplit) -> Route | None:
@@ -119,7 +117,7 @@ def _pick_route(split: str, k: int, split_rule: RegionSplit) -> Route | None:
     ids = np.array(sorted(road_map.xy))
     region = split_rule.region(road_map.node_xy(list(ids)))
     candidates = ids[region == split]
-    dead_ends = [n for n in candidates if _STATE["degree"].get(int(n), 0) == 1]
+    dead_ends = [n for n in candidates if road_map.degree.get(int(n), 0) == 1]
     for _ in range(60):
         a, b = (int(n) for n in rng.choice(candidates, 2, replace=False))
         via = int(rng.choice(dead_ends)) if dead_ends and rng.random() < config.drive.uturn_probability else None

@@ -16,11 +16,10 @@ from pathlib import Path
 from typing import Any
 
 import cv2
-import networkx as nx
 import numpy as np
 
 from tridentnet.drive.simulator import Drive
-from tridentnet.frames import crop_affine, map_to_ego, quaternion_from_yaw
+from tridentnet.frames import crop_affine, map_to_ego, map_to_raster, quaternion_from_yaw
 from tridentnet.osm.ingest import FEATURE_CROSSING, FEATURE_SIGNAL, FEATURE_STOP, RoadMap
 from tridentnet.osm.planner import Route
 from tridentnet.semantic import save_indexed_png
@@ -64,18 +63,15 @@ def route_raster(road_map: RoadMap, route: Route, origin: np.ndarray, shape: tup
                  config: SampleConfig, roads: np.ndarray) -> np.ndarray:
     """North-up label raster of the OSM roads (1) with this route (2) over them, at the raster resolution."""
     raster = roads.copy()
-    r = config.raster_resolution
-    pts = np.stack([(route.xy[:, 0] - origin[0]) / r - 0.5, (origin[1] - route.xy[:, 1]) / r - 0.5], -1)
+    pts = map_to_raster(route.xy, origin, config.raster_resolution)
     cv2.polylines(raster, [np.round(pts * 4).astype(np.int32)], False, 2, config.raster_line_px, cv2.LINE_8, 2)
     return raster
 
 
 def road_raster(road_map: RoadMap, origin: np.ndarray, shape: tuple[int, int], config: SampleConfig) -> np.ndarray:
     raster = np.zeros(shape, np.uint8)
-    r = config.raster_resolution
     for way in road_map.ways:
-        xy = road_map.node_xy(way.nodes)
-        pts = np.stack([(xy[:, 0] - origin[0]) / r - 0.5, (origin[1] - xy[:, 1]) / r - 0.5], -1)
+        pts = map_to_raster(road_map.node_xy(way.nodes), origin, config.raster_resolution)
         cv2.polylines(raster, [np.round(pts * 4).astype(np.int32)], False, 1, config.raster_line_px, cv2.LINE_8, 2)
     return raster
 
@@ -173,6 +169,6 @@ def _frame_record(road_map: RoadMap, drive: Drive, i: int, is_sample: bool, labe
 
 
 def drive_labels(road_map: RoadMap, route: Route, drive: Drive, horizon: float) -> list[tuple[str, str]]:
-    degree = dict(nx.Graph(road_map.graph.to_undirected()).degree())
+    degree = road_map.degree
     return [(maneuver_label(drive, i, horizon), junction_label(road_map, route, drive.route_s, drive.path_s[i],
                                                               horizon, degree)) for i in range(len(drive.time))]

@@ -51,6 +51,9 @@ class GraphPlanEncoder(nn.Module):
         self.q = nn.Linear(c, c)
         self.k = nn.Linear(c, c)
         self.v = nn.Linear(c, c)
+        scale = torch.ones(c)
+        scale[:2] = 1.0 / config.position_scale  # positions in units of position_scale metres, codes unchanged
+        self.register_buffer("input_scale", scale, persistent=False)
         self.mlp = nn.Sequential(
             nn.Linear(config.nodes * c, config.hidden),
             nn.LeakyReLU(),
@@ -59,9 +62,7 @@ class GraphPlanEncoder(nn.Module):
         )
 
     def forward(self, plan: torch.Tensor) -> torch.Tensor:
-        scale = plan.new_ones(plan.shape[-1])
-        scale[:2] = 1.0 / self.config.position_scale
-        plan = plan * scale  # (B, N, C): positions in units of position_scale metres, codes unchanged
+        plan = plan * self.input_scale  # (B, N, C)
         q, k, v = self.q(plan), self.k(plan), self.v(plan)  # (B, N, C)
         scores = q @ k.transpose(1, 2) / plan.shape[-1] ** 0.5  # (B, N, N)
         x = F.leaky_relu(plan + scores.softmax(-1) @ v)  # (B, N, C)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import networkx as nx
@@ -57,6 +58,20 @@ class RoadMap:
     sidewalks: list[np.ndarray] = field(default_factory=list)  # footway=sidewalk polylines (N, 2)
     vegetation: list[np.ndarray] = field(default_factory=list)  # polygons (N, 2)
     counts: dict[str, int] = field(default_factory=dict)  # tags counted over the whole file
+
+    @cached_property
+    def way_by_id(self) -> dict[int, Way]:
+        return {w.id: w for w in self.ways}
+
+    @cached_property
+    def undirected(self) -> nx.Graph:
+        """The road graph without directions: one edge per road segment."""
+        return nx.Graph(self.graph.to_undirected())
+
+    @cached_property
+    def degree(self) -> dict[int, int]:
+        """Road segments meeting at each node: 1 dead end, 3 three-way, 4+ four-way junction."""
+        return dict(self.undirected.degree())
 
     def node_xy(self, ids: list[int]) -> np.ndarray:
         return np.stack([self.xy[i] for i in ids])
@@ -192,11 +207,12 @@ def _build(path: Path, reader: _Reader) -> RoadMap:
         for r in refs:
             if r in used:
                 features.setdefault(r, set()).add(FEATURE_CROSSING)
-    road_km = sum(d["length"] for _, _, d in nx.Graph(graph.to_undirected()).edges(data=True)) / 1000.0
+    undirected = nx.Graph(graph.to_undirected())
+    road_km = sum(d["length"] for _, _, d in undirected.edges(data=True)) / 1000.0
     counts = dict(reader.counts)
     counts.update({
         "nodes": graph.number_of_nodes(),
-        "edges": nx.Graph(graph.to_undirected()).number_of_edges(),
+        "edges": undirected.number_of_edges(),
         "drivable_ways": len(reader.ways),
         "connected_components": nx.number_weakly_connected_components(graph),
         "road_km": round(road_km, 3),

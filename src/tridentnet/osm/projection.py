@@ -1,5 +1,7 @@
-"""Local metric frame of a map: east-north metres about a reference latitude/longitude (equirectangular;
-under 1 cm error over a few kilometres)."""
+"""Local metric frame of a map: east-north metres about a reference latitude/longitude (equirectangular).
+
+On the 1.0 km x 1.7 km Helsinki extract, distances between road nodes differ from great-circle distances by at
+most 0.2 m (2e-4 relative), well below OSM's own metre-level accuracy; use a UTM projection for larger maps."""
 
 from __future__ import annotations
 

@@ -12,10 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
-import networkx as nx
 import numpy as np
 
-from tridentnet.frames import crop_affine
+from tridentnet.frames import crop_affine, map_to_raster
 from tridentnet.osm.ingest import FEATURE_CROSSING, RoadMap, Way
 from tridentnet.semantic import SemanticClass
 from tridentnet.world.config import WorldConfig
@@ -51,8 +50,7 @@ class World:
 
     def to_pixel(self, points: np.ndarray) -> np.ndarray:
         """Continuous (col, row) raster coordinates (OpenCV's: pixel centres at integers) of map points."""
-        r = self.config.resolution
-        return np.stack([(points[..., 0] - self.origin[0]) / r - 0.5, (self.origin[1] - points[..., 1]) / r - 0.5], -1)
+        return map_to_raster(points, self.origin, self.config.resolution)
 
     def classes_at(self, points: np.ndarray) -> np.ndarray:
         """Class ids at map points (N, 2); outside the raster: unknown."""
@@ -150,12 +148,11 @@ def _markings(canvas: _Canvas, way: Way, pts: np.ndarray, config: WorldConfig) -
 
 
 def _junction_radii(road_map: RoadMap, config: WorldConfig) -> dict[int, float]:
-    undirected = nx.Graph(road_map.graph.to_undirected())
     width = {}
     for way in road_map.ways:
         for n in way.nodes:
             width[n] = max(width.get(n, 0.0), road_width(way, config))
-    return {n: width[n] / 2 + config.junction_margin for n in undirected if undirected.degree(n) >= 3}
+    return {n: width[n] / 2 + config.junction_margin for n, d in road_map.degree.items() if d >= 3}
 
 
 def _crosswalks(canvas: _Canvas, road_map: RoadMap, world: World, config: WorldConfig) -> None:
