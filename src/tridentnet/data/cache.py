@@ -57,7 +57,7 @@ def cache_key(segments: list[Segment], meta: DatasetMeta, config: LoaderConfig) 
 def _fill_images(task: tuple[str, str, str, list[int], list[str]]) -> int:
     """Worker: decode PNGs into rows of an open .npy memmap."""
     array_path, kind, channel_order, rows, paths = task
-    array = np.load(array_path, mmap_mode="r+")
+    array = np.load(array_path, mmap_mode="r+", allow_pickle=False)
     reader = read_semantic if kind == "semantic" else read_routed
     for row, path in zip(rows, paths, strict=True):
         image = reader(Path(path), channel_order)

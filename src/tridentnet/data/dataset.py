@@ -33,7 +33,7 @@ class SplitCache:
         names = ["semantic", "target", "history", "plan_xy", "plan_flags", "pose"]
         if self.info["has_raster"]:
             names.append("raster")
-        return {name: np.load(self.path / f"{name}.npy", mmap_mode="r") for name in names}
+        return {name: np.load(self.path / f"{name}.npy", mmap_mode="r", allow_pickle=False) for name in names}
 
     def __getstate__(self) -> dict[str, Any]:  # data-loader workers reopen the maps instead of copying them
         return {"path": self.path, "info": self.info}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import pickle
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -72,12 +73,18 @@ def loader_for(model: ModelConfig, base: LoaderConfig | None = None) -> LoaderCo
 
 
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
-    """The contents of a tridentnet Lightning checkpoint; a clear error for any other file."""
+    """The contents of a tridentnet Lightning checkpoint; a clear error for any other file.
+
+    Loaded with ``weights_only=True``: torch's restricted unpickler builds tensors, containers and plain values
+    only, so a crafted pickle is refused instead of executed. Our own checkpoints hold nothing else.
+    """
     path = Path(path)
     if not path.is_file():
         raise TridentError(f"{path}: no such checkpoint")
     try:
-        raw = torch.load(path, map_location="cpu", weights_only=False)
+        raw = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        raise TridentError(f"{path}: refused: the file holds objects other than weights (not loaded)") from err
     except Exception as err:  # noqa: BLE001 - any unreadable file is the user's to fix
         raise TridentError(f"{path}: not a readable checkpoint ({type(err).__name__})") from err
     hparams = raw.get("hyper_parameters", {}) if isinstance(raw, dict) else {}

@@ -117,7 +117,8 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config:
     except MisconfigurationException as err:
         raise TridentError(f"trainer: {err}") from err
     out.mkdir(parents=True, exist_ok=True)
-    trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resume else None)
+    # weights_only: Lightning reloads the file itself; never let it unpickle arbitrary objects
+    trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resume else None, weights_only=True)
     summary: dict[str, Any] = {"model": model.name, "epochs": trainer.current_epoch, "out": str(out)}
     best = trainer.checkpoint_callbacks[1]
     summary["best_checkpoint"] = getattr(best, "best_model_path", "")
