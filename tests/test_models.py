@@ -113,3 +113,32 @@ def test_horizon_is_configuration(tmp_path) -> None:  # type: ignore[no-untyped-
     again = load_model(tmp_path / "m.safetensors")
     assert again.config == config
     torch.testing.assert_close(again.generate(make_batch(2, horizon=7)).means, gen.means)
+
+
+def test_soft_bounds_keep_a_gradient_where_the_reference_clamps() -> None:
+    from tridentnet.models.cvae import bound, centre_and_bound
+
+    logits = torch.tensor([[8.0, -8.0, 0.5, 0.0]], requires_grad=True)
+    for soft, zero_grad in ((False, True), (True, False)):
+        out = centre_and_bound(logits, 2.5, soft)
+        assert out.abs().max() <= 2.5 + 1e-6
+        (grad,) = torch.autograd.grad(out[0, 0], logits)
+        assert (grad[0, 0] == 0).item() is zero_grad  # the clamp is flat at +8; tanh is not
+    small = torch.tensor([[0.3, -0.3]])
+    assert torch.allclose(centre_and_bound(small, 2.5, True), small, atol=2e-3)  # ~identity near 0
+    raw = torch.tensor([-6.0, 0.0, 6.0], requires_grad=True)
+    for soft in (False, True):
+        var = bound(raw, 0.2, 1.0, soft)
+        assert ((var >= 0.2) & (var <= 1.0)).all()
+        (grad,) = torch.autograd.grad(var.sum(), raw)
+        assert (grad > 0).all() if soft else grad[0] == 0 and grad[2] == 0
+
+
+def test_recipes_differ_only_where_documented() -> None:
+    from tridentnet.models.recipes import recipe_model
+
+    ref, default = recipe_model("reference"), recipe_model("default")
+    assert (ref.cvae.bounds, ref.graph.position_scale, ref.loss.mse_reduction) == ("hard", 1.0, "mean")
+    assert (default.cvae.bounds, default.graph.position_scale) == ("soft", 10.0)
+    assert ref.recipe == "reference" and default.recipe == "default"
+    assert count_parameters(build_model(ref)) == count_parameters(build_model(default)) == 11482193

@@ -55,13 +55,19 @@ def cmd_dataset_fixture(args: argparse.Namespace) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> None:
+    import dataclasses
+
     from tridentnet.models import ModelConfig
-    from tridentnet.models.config import LossConfig
+    from tridentnet.models.recipes import recipe_model, recipe_optim
     from tridentnet.training.module import OptimConfig
     from tridentnet.training.train import TrainConfig, train
 
-    model = ModelConfig(model=args.model, variant=args.variant,
-                        loss=LossConfig(ll_clamp=None if args.no_ll_clamp else 6.0, mse=not args.no_mse))
+    model = recipe_model(args.recipe, ModelConfig(model=args.model, variant=args.variant))
+    if args.no_ll_clamp or args.no_mse:  # ablation switches on top of the recipe
+        loss = dataclasses.replace(model.loss, ll_clamp=None if args.no_ll_clamp else model.loss.ll_clamp,
+                                   mse=not args.no_mse)
+        model = dataclasses.replace(model, loss=loss, recipe=f"{args.recipe}+ablation")
+    optim = recipe_optim(args.recipe, OptimConfig(lr=args.lr))
     config = TrainConfig(
         epochs=args.epochs, batch_size=args.batch_size, seed=args.seed, checkpoint_every=args.checkpoint_every,
         num_workers=args.num_workers, accelerator=args.accelerator, devices=args.devices,
@@ -70,7 +76,7 @@ def cmd_train(args: argparse.Namespace) -> None:
     )
     default_out = f"runs/{args.model}-{args.variant}" if args.model == "tridentnet_v2" else f"runs/{args.model}"
     out = Path(args.out or default_out)
-    summary = train(Path(args.data), out, model, OptimConfig(lr=args.lr), config,
+    summary = train(Path(args.data), out, model, optim, config,
                     cache_dir=Path(args.cache_dir) if args.cache_dir else None,
                     resume=Path(args.resume) if args.resume else None)
     print(f"best checkpoint: {summary['best_checkpoint']}")
@@ -240,6 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, help="dataset root (<split>/<segment>/graphs, semantic[, routed])")
     p.add_argument("--model", default="tridentnet_v2", choices=("tridentnet_v2", "tridentnet"))
     p.add_argument("--variant", default="stpf", choices=("pf", "stpf", "stcpf"))
+    p.add_argument("--recipe", default="default", choices=("default", "reference"),
+                   help="default: soft bounds, scaled plan, cosine schedule; reference: the authors' math exactly")
     p.add_argument("--out", help="run folder (default runs/<model>-<variant>)")
     p.add_argument("--epochs", type=_positive_int, default=35)
     p.add_argument("--batch-size", type=_positive_int, default=32)

@@ -74,6 +74,10 @@ class CVAEConfig:
     var_min: float = 0.2
     var_max: float = 1.0
     cov_abs_max: float = 0.1
+    # "hard": the reference's clamps (zero gradient outside the bounds). "soft": the same ranges reached
+    # smoothly, so a gradient always flows: logits = limit * tanh(centred / limit), each variance
+    # var_min + (var_max - var_min) * sigmoid(raw), the covariance cov_abs_max * tanh(raw).
+    bounds: Literal["hard", "soft"] = "hard"
     # False: each step's mean is Linear(h_t) (the reference). True: mean_t = mean_{t-1} + Linear(h_t), which
     # needs weights 10x smaller for a 30 m horizon and trains much faster; same parameter count.
     increments: bool = False
@@ -85,6 +89,10 @@ class LossConfig:
 
     ll_clamp: float | None = 6.0  # per-waypoint log-likelihood clamped at this maximum; None = no clamp
     mse: bool = True  # add the MSE of the most likely posterior mode
+    # "mean": the mean of the squared error over all H x 2 coordinates (the reference);
+    # "sum_xy": squared distance summed over x and y, mean over waypoints (2x "mean")
+    mse_reduction: Literal["mean", "sum_xy"] = "mean"
+    kl_weight: float = 1.0  # weight of KL(q || p) in -ELBO (1: the paper's Eq. 1)
 
 
 @dataclass(frozen=True)
@@ -102,6 +110,7 @@ class ModelConfig:
     raster_resolution: float = 0.5  # rasterized plan, m/px
     cvae: CVAEConfig = field(default_factory=CVAEConfig)
     loss: LossConfig = field(default_factory=LossConfig)
+    recipe: str = "custom"  # the named recipe this config was made from (tridentnet.models.recipes), if any
 
     def __post_init__(self) -> None:
         if self.model not in MODEL_NAMES:

@@ -20,9 +20,16 @@ class Modes:
     covariances: torch.Tensor  # (B, K, H, 2, 2)
 
 
-def centre_and_clamp(logits: torch.Tensor, limit: float) -> torch.Tensor:
-    """Mean-centred logits clamped to +-limit: (B, K) -> (B, K)."""
-    return (logits - logits.mean(-1, keepdim=True)).clamp(-limit, limit)
+def centre_and_bound(logits: torch.Tensor, limit: float, soft: bool) -> torch.Tensor:
+    """Mean-centred logits bounded to +-limit: (B, K) -> (B, K). Hard: clamped (the reference; no gradient
+    beyond the bound). Soft: limit * tanh(x / limit), equal to x near 0 and never flat."""
+    centred = logits - logits.mean(-1, keepdim=True)
+    return limit * torch.tanh(centred / limit) if soft else centred.clamp(-limit, limit)
+
+
+def bound(raw: torch.Tensor, low: float, high: float, soft: bool) -> torch.Tensor:
+    """raw into [low, high]: clamped (hard) or low + (high - low) * sigmoid(raw) (soft)."""
+    return low + (high - low) * torch.sigmoid(raw) if soft else raw.clamp(low, high)
 
 
 def gaussian_log_prob(y: torch.Tensor, mean: torch.Tensor, cov: torch.Tensor) -> torch.Tensor:
@@ -58,12 +65,14 @@ class TrajectoryCVAE(nn.Module):
         return self.fusion(torch.cat([h_plan, h_sem], -1))  # (B, ctx)
 
     def prior_logits(self, h_m: torch.Tensor) -> torch.Tensor:
-        return centre_and_clamp(self.prior(h_m), self.config.logit_clamp)  # (B, K)
+        cfg = self.config
+        return centre_and_bound(self.prior(h_m), cfg.logit_clamp, cfg.bounds == "soft")  # (B, K)
 
     def posterior_logits(self, h_m: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         _, (h, c) = self.recognition(target)  # h, c: (2, B, lstm_hidden)
         h_y = torch.cat([h[0], h[1], c[0], c[1]], -1)  # (B, 4 * lstm_hidden)
-        return centre_and_clamp(self.posterior(torch.cat([h_m, h_y], -1)), self.config.logit_clamp)
+        cfg = self.config
+        return centre_and_bound(self.posterior(torch.cat([h_m, h_y], -1)), cfg.logit_clamp, cfg.bounds == "soft")
 
     def decode(self, h_m: torch.Tensor) -> Modes:
         """Decode all K modes in parallel: h_m (B, ctx) -> means (B, K, H, 2), covariances (B, K, H, 2, 2)."""
@@ -78,9 +87,10 @@ class TrajectoryCVAE(nn.Module):
             state = self.decoder(torch.cat([zh, previous], -1), state)
             mean = self.mean_head(state) + (previous if cfg.increments else 0.0)  # (B*K, 2)
             raw = self.cov_head(state)  # (B*K, 3): sigma_x^2, sigma_xy, sigma_y^2
-            var_x = raw[:, 0].clamp(cfg.var_min, cfg.var_max)
-            cov_xy = raw[:, 1].clamp(-cfg.cov_abs_max, cfg.cov_abs_max)
-            var_y = raw[:, 2].clamp(cfg.var_min, cfg.var_max)
+            soft = cfg.bounds == "soft"
+            var_x = bound(raw[:, 0], cfg.var_min, cfg.var_max, soft)
+            cov_xy = bound(raw[:, 1], -cfg.cov_abs_max, cfg.cov_abs_max, soft)
+            var_y = bound(raw[:, 2], cfg.var_min, cfg.var_max, soft)
             covs.append(torch.stack([torch.stack([var_x, cov_xy], -1), torch.stack([cov_xy, var_y], -1)], -2))
             means.append(mean)
             previous = mean
@@ -90,6 +100,37 @@ class TrajectoryCVAE(nn.Module):
         )
 
 
+def cvae_loss_terms(
+    modes: Modes,
+    posterior_logits: torch.Tensor,
+    prior_logits: torch.Tensor,
+    target: torch.Tensor,
+    config: LossConfig,
+    weights: str = "posterior",
+) -> dict[str, torch.Tensor]:
+    """Paper Eq. 1 per sample; target (B, H, 2). Returns loss, log_likelihood, kl, mse, each (B,).
+
+    ``weights="posterior"`` (training): the mixture is weighted by q(z|m,y) and the MSE taken on q's arg-max
+    mode. ``"prior"`` (the reference's evaluation loss): both use p(z|m) instead; the KL term is KL(q || p) in
+    either case.
+    """
+    log_q = F.log_softmax(posterior_logits, -1)  # (B, K)
+    log_p = F.log_softmax(prior_logits, -1)  # (B, K)
+    log_w = log_q if weights == "posterior" else log_p
+    log_n = gaussian_log_prob(target[:, None], modes.means, modes.covariances)  # (B, K, H)
+    log_lik = torch.logsumexp(log_n + log_w[..., None], dim=1)  # (B, H)
+    if config.ll_clamp is not None:
+        log_lik = log_lik.clamp(max=config.ll_clamp)
+    kl = (log_q.exp() * (log_q - log_p)).sum(-1)  # (B,) KL(q || p)
+    elbo = log_lik.mean(-1) - config.kl_weight * kl  # (B,)
+    best = log_w.argmax(-1)  # (B,)
+    best_mean = modes.means[torch.arange(target.shape[0], device=target.device), best]  # (B, H, 2)
+    squared = (best_mean - target).pow(2)  # (B, H, 2)
+    mse = squared.mean((-2, -1)) if config.mse_reduction == "mean" else squared.sum(-1).mean(-1)  # (B,)
+    loss = -elbo + mse if config.mse else -elbo
+    return {"loss": loss, "log_likelihood": log_lik.mean(-1), "kl": kl, "mse": mse}
+
+
 def cvae_loss(
     modes: Modes,
     posterior_logits: torch.Tensor,
@@ -97,22 +138,6 @@ def cvae_loss(
     target: torch.Tensor,
     config: LossConfig,
 ) -> dict[str, torch.Tensor]:
-    """Paper Eq. 1 averaged over the batch; target (B, H, 2). Returns loss and its terms (all scalars)."""
-    log_q = F.log_softmax(posterior_logits, -1)  # (B, K)
-    log_p = F.log_softmax(prior_logits, -1)  # (B, K)
-    log_n = gaussian_log_prob(target[:, None], modes.means, modes.covariances)  # (B, K, H)
-    log_lik = torch.logsumexp(log_n + log_q[..., None], dim=1)  # (B, H)
-    if config.ll_clamp is not None:
-        log_lik = log_lik.clamp(max=config.ll_clamp)
-    kl = (log_q.exp() * (log_q - log_p)).sum(-1)  # (B,)
-    elbo = log_lik.mean(-1) - kl  # (B,)
-    best = posterior_logits.argmax(-1)  # (B,)
-    best_mean = modes.means[torch.arange(target.shape[0], device=target.device), best]  # (B, H, 2)
-    mse = (best_mean - target).pow(2).sum(-1).mean(-1)  # (B,)
-    loss = -elbo + mse if config.mse else -elbo
-    return {
-        "loss": loss.mean(),
-        "log_likelihood": log_lik.mean(),
-        "kl": kl.mean(),
-        "mse": mse.mean(),
-    }
+    """Paper Eq. 1 averaged over the batch: loss and its terms, all scalars."""
+    terms = cvae_loss_terms(modes, posterior_logits, prior_logits, target, config)
+    return {name: value.mean() for name, value in terms.items()}

@@ -25,6 +25,8 @@ CHECKPOINT_KIND = "tridentnet"
 class OptimConfig:
     lr: float = 9e-4  # Adam, as the authors
     weight_decay: float = 0.0
+    # "constant" (the authors') or "cosine": the rate decays to 0 along a cosine over the whole run, per step
+    schedule: str = "constant"
 
 
 class TrajectoryModule(L.LightningModule):
@@ -61,9 +63,14 @@ class TrajectoryModule(L.LightningModule):
         self.log_dict({f"val/{k}": v for k, v in values.items()}, prog_bar=False)
         self.log("val/ade", values["ade_full"], prog_bar=True)
 
-    def configure_optimizers(self) -> torch.optim.Optimizer:
-        return torch.optim.Adam(self.parameters(), lr=self.optim_config.lr,
-                                weight_decay=self.optim_config.weight_decay)
+    def configure_optimizers(self) -> Any:
+        optimizer = torch.optim.Adam(self.parameters(), lr=self.optim_config.lr,
+                                     weight_decay=self.optim_config.weight_decay)
+        if self.optim_config.schedule == "constant":
+            return optimizer
+        steps = max(1, int(self.trainer.estimated_stepping_batches))
+        schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=steps)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": schedule, "interval": "step"}}
 
 
 def loader_for(model: ModelConfig, base: LoaderConfig | None = None) -> LoaderConfig:

@@ -1,0 +1,52 @@
+"""Named training recipes: ``reference`` (the authors' math exactly) and ``default`` (what trains best here).
+
+A recipe fixes the model's numerical choices (bounds, plan scaling, loss balance) and the optimiser's
+schedule. It is saved with the weights (``ModelConfig.recipe``) and reported by ``evaluate``. Every
+departure of ``default`` from ``reference`` is measured in docs/recipes.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from tridentnet import TridentError
+from tridentnet.models.config import ModelConfig
+
+RECIPES: dict[str, dict[str, Any]] = {
+    "reference": {
+        "model": {"graph": {"position_scale": 1.0}, "cvae": {"bounds": "hard"},
+                  "loss": {"mse_reduction": "mean", "kl_weight": 1.0}},
+        "optim": {"schedule": "constant"},
+    },
+    "default": {
+        "model": {"graph": {"position_scale": 10.0}, "cvae": {"bounds": "soft"},
+                  "loss": {"mse_reduction": "mean", "kl_weight": 1.0}},
+        "optim": {"schedule": "cosine"},
+    },
+}
+RECIPE_NAMES = tuple(RECIPES)
+
+
+def _replace(config: Any, changes: dict[str, Any]) -> Any:
+    """A copy of a (nested) frozen dataclass with ``changes`` applied; nested dicts replace nested fields."""
+    fields = {}
+    for key, value in changes.items():
+        current = getattr(config, key)
+        fields[key] = _replace(current, value) if dataclasses.is_dataclass(current) and isinstance(value, dict) \
+            else value
+    return dataclasses.replace(config, **fields)
+
+
+def recipe_model(name: str, base: ModelConfig | None = None) -> ModelConfig:
+    """``base`` (default: the default ModelConfig) with recipe ``name``'s model choices."""
+    if name not in RECIPES:
+        raise TridentError(f"unknown recipe {name!r}; choose one of {', '.join(RECIPE_NAMES)}")
+    return _replace(base or ModelConfig(), {**RECIPES[name]["model"], "recipe": name})
+
+
+def recipe_optim(name: str, base: Any) -> Any:
+    """``base`` (an OptimConfig) with recipe ``name``'s optimiser choices."""
+    if name not in RECIPES:
+        raise TridentError(f"unknown recipe {name!r}; choose one of {', '.join(RECIPE_NAMES)}")
+    return _replace(base, RECIPES[name]["optim"])

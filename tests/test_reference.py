@@ -1,0 +1,125 @@
+"""The model and the ``reference`` recipe's loss against a vector computed by the authors' own code."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from tridentnet.models import build_model
+from tridentnet.models.cvae import cvae_loss_terms
+from tridentnet.models.recipes import recipe_model
+from tridentnet.models.reference import from_reference
+
+REFERENCE = Path(__file__).parent / "fixtures" / "reference"
+
+
+def _reference_weights(seed: int) -> dict[str, torch.Tensor]:
+    """The seeded weights the vector was computed with, under their names (README of the fixture)."""
+    weights = {}
+    for i, entry in enumerate(json.loads((REFERENCE / "state_dict.json").read_text())):
+        shape = entry["shape"]
+        g = torch.Generator().manual_seed(seed * 1000 + i)
+        if len(shape) >= 2:
+            field = math.prod(shape[2:]) if len(shape) > 2 else 1
+            bound = math.sqrt(6 / (shape[1] * field + shape[0] * field))
+            weights[entry["name"]] = (torch.rand(shape, generator=g, dtype=torch.float32) * 2 - 1) * bound
+        else:
+            weights[entry["name"]] = torch.randn(shape, generator=g, dtype=torch.float32) * 0.05
+    return weights
+
+
+@pytest.fixture(scope="module")
+def vector() -> dict[str, np.ndarray]:
+    with np.load(REFERENCE / "vector-1.npz") as data:
+        return dict(data)
+
+
+@pytest.fixture(scope="module")
+def outputs(vector: dict[str, np.ndarray]) -> dict[str, object]:
+    config = recipe_model("reference")
+    net = build_model(config).eval()
+    net.load_state_dict(from_reference(_reference_weights(int(vector["seed"]))))
+    enc = net.semantic_encoder.encoder
+    with torch.no_grad():  # fed their encoder input and plan directly (their resize is theirs)
+        h_sem = F.leaky_relu(enc.fc(enc.convs(torch.from_numpy(vector["semantic_input"])).flatten(1)))
+        h_m = net.cvae.context(net.plan_encoder(torch.from_numpy(vector["plan"])), h_sem)
+        modes = net.cvae.decode(h_m)
+        target = torch.from_numpy(vector["trajectory"])
+        posterior, prior = net.cvae.posterior_logits(h_m, target), net.cvae.prior_logits(h_m)
+        train = cvae_loss_terms(modes, posterior, prior, target, config.loss)
+        evaluation = cvae_loss_terms(modes, posterior, prior, target, config.loss, weights="prior")
+    return {"h_m": h_m, "modes": modes, "prior": prior.softmax(-1), "train": train, "eval": evaluation}
+
+
+def test_forward_matches_the_reference(outputs: dict, vector: dict[str, np.ndarray]) -> None:
+    np.testing.assert_allclose(outputs["h_m"].numpy(), vector["h_m"], atol=1e-4)
+    np.testing.assert_allclose(outputs["prior"].numpy(), vector["prior_probs"], atol=1e-5)
+    np.testing.assert_allclose(outputs["modes"].means.numpy(), vector["mu"], atol=1e-4)
+    np.testing.assert_allclose(outputs["modes"].covariances.numpy(), vector["cov"], atol=1e-5)
+    assert (outputs["prior"].argmax(-1).numpy() == vector["argmax_mode"]).all()
+
+
+def test_reference_recipe_loss_matches_the_authors_terms(outputs: dict, vector: dict[str, np.ndarray]) -> None:
+    # relative 1e-5: the terms are sums of hundreds of float32 squared metres
+    for ours, theirs in (("loss", "loss"), ("log_likelihood", "ll"), ("kl", "kl"), ("mse", "mse")):
+        np.testing.assert_allclose(outputs["train"][ours].numpy(), vector[f"train_{theirs}"], rtol=1e-5, atol=1e-5)
+    for ours, theirs in (("loss", "loss"), ("log_likelihood", "ll"), ("mse", "mse")):
+        np.testing.assert_allclose(outputs["eval"][ours].numpy(), vector[f"eval_{theirs}"], rtol=1e-5, atol=1e-5)
+
+
+def _naive_loss(mu, cov, post_logits, prior_logits, y, clamp, mse_mean):
+    """Eq. 1 for one sample, from the definition, in float64 loops: mu (K,H,2), cov (K,H,2,2), y (H,2)."""
+    def log_softmax(x):
+        x = x - x.max()
+        return x - math.log(sum(math.exp(v) for v in x))
+
+    log_q, log_p = log_softmax(post_logits), log_softmax(prior_logits)
+    k_modes, horizon = mu.shape[:2]
+    ll = 0.0
+    for t in range(horizon):
+        terms = []
+        for k in range(k_modes):
+            d = y[t] - mu[k, t]
+            inv = np.linalg.inv(cov[k, t])
+            log_n = -math.log(2 * math.pi) - 0.5 * math.log(np.linalg.det(cov[k, t])) - 0.5 * d @ inv @ d
+            terms.append(log_n + log_q[k])
+        m = max(terms)
+        ll += min(m + math.log(sum(math.exp(v - m) for v in terms)), clamp)
+    ll /= horizon
+    kl = sum(math.exp(log_q[k]) * (log_q[k] - log_p[k]) for k in range(k_modes))
+    err = ((mu[int(np.argmax(post_logits))] - y) ** 2)
+    mse = err.mean() if mse_mean else err.sum(-1).mean()
+    return -(ll - kl) + mse, ll, kl, mse
+
+
+@pytest.mark.parametrize("mse_mean", [True, False])
+def test_loss_matches_a_naive_loop(mse_mean: bool) -> None:
+    from tridentnet.models.config import LossConfig
+    from tridentnet.models.cvae import Modes
+
+    rng = np.random.default_rng(0)
+    b, k, h = 4, 12, 10
+    mu = rng.normal(0, 3, (b, k, h, 2))
+    a = rng.uniform(0.2, 1.0, (b, k, h, 2))
+    c = rng.uniform(-0.1, 0.1, (b, k, h))
+    cov = np.zeros((b, k, h, 2, 2))
+    cov[..., 0, 0], cov[..., 1, 1], cov[..., 0, 1], cov[..., 1, 0] = a[..., 0], a[..., 1], c, c
+    post, prior, y = rng.normal(0, 1, (b, k)), rng.normal(0, 1, (b, k)), rng.normal(0, 3, (b, h, 2))
+    config = LossConfig(ll_clamp=-1.5, mse_reduction="mean" if mse_mean else "sum_xy")
+    t = lambda x: torch.from_numpy(x)  # noqa: E731
+    got = cvae_loss_terms(Modes(t(mu), t(cov)), t(post), t(prior), t(y), config)
+    for i in range(b):
+        loss, ll, kl, mse = _naive_loss(mu[i], cov[i], post[i], prior[i], y[i], -1.5, mse_mean)
+        assert got["loss"][i].item() == pytest.approx(loss, rel=1e-9)
+        assert got["log_likelihood"][i].item() == pytest.approx(ll, rel=1e-9)
+        assert got["kl"][i].item() == pytest.approx(kl, rel=1e-9)
+        assert got["mse"][i].item() == pytest.approx(mse, rel=1e-9)
+    # swapped roles give other numbers: the loop above would catch prior/posterior or KL(p||q) swaps
+    swapped = cvae_loss_terms(Modes(t(mu), t(cov)), t(prior), t(post), t(y), config)
+    assert not torch.allclose(swapped["kl"], got["kl"]) and not torch.allclose(swapped["loss"], got["loss"])
