@@ -200,3 +200,14 @@ def test_split_cache_pickles_without_its_arrays(fixture_dataset: Path, shared_ca
     assert len(blob) < 100_000  # the memory maps are reopened, not copied (spawned loader workers)
     again = pickle.loads(blob)
     np.testing.assert_array_equal(again[3]["semantic"].numpy(), TrajectoryDataset(cache)[3]["semantic"].numpy())
+
+
+def test_validation_holds_out_whole_drives(fixture_dataset: Path, shared_cache: Path) -> None:
+    from tridentnet.data.dataset import split_validation
+
+    cache = open_split(fixture_dataset, "train", LoaderConfig(), shared_cache)
+    train, val = split_validation(cache, 0.1)
+    segment = np.asarray(cache.info["segment"])
+    assert len(train) and len(val) and len(train) + len(val) == len(cache)
+    assert not set(segment[train]) & set(segment[val])  # no drive on both sides
+    assert len(set(segment[val])) == 1  # 3 segments, 10 %: one whole drive

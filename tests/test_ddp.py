@@ -12,7 +12,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from tridentnet.data.config import LoaderConfig
-from tridentnet.data.dataset import TrajectoryDataset, collate_batch, open_split, split_tail
+from tridentnet.data.dataset import TrajectoryDataset, collate_batch, open_split, split_validation
 from tridentnet.metrics import TrajectoryMetrics
 from tridentnet.training.module import load_checkpoint
 
@@ -57,7 +57,7 @@ def test_validation_metrics_cover_the_whole_val_set(ddp_run: Path, fixture_datas
     states = [torch.load(ddp_run / f"rank{r}.pt", weights_only=False) for r in (0, 1)]
     module = load_checkpoint(ddp_run / "checkpoints" / "last.ckpt")
     cache = open_split(fixture_dataset, "train", LoaderConfig(), shared_cache)
-    _, tail = split_tail(cache, LoaderConfig().val_fraction)
+    _, tail = split_validation(cache, LoaderConfig().val_fraction)
     padded = list(range(len(tail))) + list(range(len(tail) % 2))
     dataset = TrajectoryDataset(cache, "stpf", tail[padded])
     metrics = TrajectoryMetrics(0.2)

@@ -111,3 +111,86 @@ def test_generate_refuses_a_non_empty_folder(town: Path, tmp_path: Path) -> None
         generate(town, tmp_path / "x", preset_config("nominal", 60), workers=1)
     assert (tmp_path / "x" / "keep.txt").read_text() == "mine"
     assert WorldConfig().resolution == 0.2
+
+
+def _circumradius(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Radius of the circle through three points (..., 2), from the triangle's sides and area."""
+    ab, bc, ca = (np.linalg.norm(x, axis=-1) for x in (b - a, c - b, a - c))
+    cross = (b - a)[..., 0] * (c - a)[..., 1] - (b - a)[..., 1] * (c - a)[..., 0]
+    return ab * bc * ca / np.maximum(2.0 * np.abs(cross), 1e-12)
+
+
+def test_no_ground_truth_turns_tighter_than_a_car(nominal: Path) -> None:
+    from tridentnet.drive.config import DriveConfig
+
+    target = np.asarray(open_split(nominal, "train", LoaderConfig()).arrays["target"])  # (N, H, 2)
+    origin = np.zeros_like(target[:, :1])
+    pts = np.concatenate([origin, target], 1)
+    radius = _circumradius(pts[:, :-2], pts[:, 1:-1], pts[:, 2:])
+    # waypoints 3 m apart sample the path coarsely: a 5 m arc reads as at least ~4.8 m through them
+    assert radius.min() >= 0.95 * DriveConfig().min_turn_radius, radius.min()
+
+
+def test_limit_curvature_rounds_a_right_angle() -> None:
+    from scipy.ndimage import gaussian_filter1d
+
+    from tridentnet.drive.simulator import STEP, curvature, limit_curvature
+    from tridentnet.world.geometry import resample
+
+    corner = resample(np.array([[0.0, 0.0], [30.0, 0.0], [30.0, 30.0]]), STEP)
+    assert 1.0 / curvature(corner).max() < 1.0
+    rounded = limit_curvature(corner, 5.0)
+    assert 1.0 / curvature(gaussian_filter1d(rounded, 2, axis=0, mode="nearest")).max() >= 5.0
+    assert np.abs(rounded[:40] - corner[:40]).max() < 1e-6  # far from the corner: untouched
+
+
+def test_route_heading_at_a_dead_end_follows_the_leg_driven() -> None:
+    from tridentnet.generate.samples import route_heading
+
+    # east into a dead end at x = 10, then back west: both neighbours of the end node coincide
+    nodes = np.array([[0.0, 0.0], [5.0, 0.0], [10.0, 0.0], [5.0, 0.0], [0.0, 0.0]])
+    nodes_s = np.array([0.0, 5.0, 10.0, 15.0, 20.0])
+    assert route_heading(nodes, nodes_s, 2, 9.0) == pytest.approx(0.0)  # arriving: east
+    assert abs(route_heading(nodes, nodes_s, 2, 11.0)) == pytest.approx(np.pi)  # leaving: west
+    assert route_heading(nodes, nodes_s, 1, 5.0) == pytest.approx(0.0)  # an ordinary node: its tangent
+    assert route_heading(nodes, nodes_s, 0, 0.0) == pytest.approx(0.0)  # the route's first node
+
+
+def test_planned_nodes_lie_ahead_and_traversed_behind(nominal: Path) -> None:
+    """Everywhere, the next planned node is ahead of the closest one along the plan's own x axis, except at
+    the apex of a U-turn (where the next node lies behind by definition)."""
+    ahead = behind = 0
+    for graph_path in sorted(nominal.glob("*/*/graphs/*.json")):
+        graph = json.loads(graph_path.read_text())
+        nodes = graph["road_network"]["nodes"]
+        if not graph["planned_path"] or not graph["traversed_path"]:
+            continue
+        nxt = nodes[str(graph["planned_path"][0])]["pose"]
+        last = nodes[str(graph["traversed_path"][-1])]["pose"]
+        if graph["maneuver"] == "u_turn":
+            continue
+        ahead += nxt[0] > last[0]
+        behind += nxt[0] <= last[0]
+    assert ahead > 100 and behind == 0, (ahead, behind)
+
+
+def test_maneuver_labels_come_from_the_path_turning() -> None:
+    from tridentnet.generate.samples import single_turns
+
+    def path(*legs: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+        """Headings (rad) every 0.5 m of straight (0 deg) and turning legs: (length m, degrees turned)."""
+        heading, h = [0.0], 0.0
+        for length, degrees in legs:
+            n = int(length / 0.5)
+            for _ in range(n):
+                h += np.radians(degrees) / n
+                heading.append(h)
+        heading = np.array(heading)
+        return heading, np.arange(len(heading)) * 0.5
+
+    double_left = path((5, 0), (8, 90), (10, 0), (8, 90))  # 180 deg net, but two turns
+    assert [round(t) for t in single_turns(*double_left)] == [90, 90]
+    s_bend = path((5, 0), (6, 30), (6, -30), (5, 0))  # 0 deg net
+    assert [round(t) for t in single_turns(*s_bend)] == [30, -30]
+    u_turn = path((3, 0), (16, 180))
+    assert [round(t) for t in single_turns(*u_turn)] == [180]

@@ -26,7 +26,7 @@ from tridentnet.data.layout import Segment, read_routed, read_semantic
 from tridentnet.data.meta import DatasetMeta
 from tridentnet.data.scan import SplitScan, scan_segments
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: maneuver and junction labels
 _CHUNK = 64
 
 
@@ -133,6 +133,8 @@ def build_cache(root: Path, split: str, segments: list[Segment], meta: DatasetMe
             "segment": scan.segment,
             "sample": scan.sample,
             "timestamp": scan.timestamp,
+            "maneuver": scan.maneuver,
+            "junction": scan.junction,
             "samples": scan.samples,
             "skipped_slow": scan.skipped_slow,
             "skipped_short": scan.skipped_short,

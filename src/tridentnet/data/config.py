@@ -13,7 +13,7 @@ class LoaderConfig:
     min_speed: float = 0.2  # m/s; slower samples are skipped
     traversed: int = 20  # P plan nodes behind
     planned: int = 20  # F plan nodes ahead
-    val_fraction: float = 0.1  # without a val split: the last fraction of each train segment
+    val_fraction: float = 0.1  # without a val split: this fraction of the train drives, held out whole
 
     @property
     def nodes(self) -> int:

@@ -102,6 +102,20 @@ def split_tail(cache: SplitCache, fraction: float) -> tuple[np.ndarray, np.ndarr
     return np.concatenate(head), np.concatenate(tail)
 
 
+def split_validation(cache: SplitCache, fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of (train, val) when a dataset has no val split: whole drives (segments) held out, spread evenly
+    over the segment order, about ``fraction`` of them; with fewer than 3 segments, the tail of each."""
+    segment = np.asarray(cache.info["segment"], dtype=np.int64)
+    segments = np.unique(segment)
+    if len(segments) < 3:
+        return split_tail(cache, fraction)
+    count = min(len(segments) - 1, max(1, int(round(len(segments) * fraction))))
+    step = len(segments) / count
+    held = segments[(np.arange(count) * step + step / 2).astype(np.int64)]
+    is_val = np.isin(segment, held)
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val)
+
+
 def open_split(root: Path, split: str, config: LoaderConfig, cache_dir: Path | None = None,
                workers: int = 0) -> SplitCache:
     """The cache of ``split`` in the dataset at ``root``, built first if needed."""
@@ -116,8 +130,8 @@ def open_split(root: Path, split: str, config: LoaderConfig, cache_dir: Path | N
 class TrajectoryDataModule(L.LightningDataModule):
     """Train / val / test loaders over a dataset in the authors' layout.
 
-    Without a ``val`` split, validation uses the last ``val_fraction`` of every train segment (a block in
-    drive order, so it is not a near copy of a training sample).
+    Without a ``val`` split, validation holds out whole train drives (``split_validation``), so no validation
+    sample is a near copy of a training sample.
     """
 
     def __init__(
@@ -182,7 +196,7 @@ class TrajectoryDataModule(L.LightningDataModule):
                 self.datasets["train"] = self._dataset(self.train_split)
                 self.datasets["val"] = self._dataset(self.val_split)
             else:
-                head, tail = split_tail(self._cache(self.train_split), self.config.val_fraction)
+                head, tail = split_validation(self._cache(self.train_split), self.config.val_fraction)
                 self.datasets["train"] = self._dataset(self.train_split, head)
                 self.datasets["val"] = self._dataset(self.train_split, tail)
         if stage in ("test", None):

@@ -29,6 +29,8 @@ class SplitScan:
     plan_flags: list[np.ndarray] = field(default_factory=list)  # (N,) of (P + F,)
     pose: list[np.ndarray] = field(default_factory=list)  # (N,) of (x, y, yaw)
     timestamp: list[float] = field(default_factory=list)
+    maneuver: list[str] = field(default_factory=list)  # (N,) the sample's label, "" when the data has none
+    junction: list[str] = field(default_factory=list)
     skipped_slow: int = 0
     skipped_short: int = 0
     context: int = 0  # frames marked "is_sample": false: poses for the targets, not samples
@@ -85,3 +87,5 @@ def _scan_segment(scan: SplitScan, seg_id: int, segment: Segment, offset: float,
         scan.plan_flags.append(flags)
         scan.pose.append(np.array([poses[i, 0], poses[i, 1], image_yaw[i]]))
         scan.timestamp.append(float(graphs[i].get("timestamp", math.nan)))
+        scan.maneuver.append(str(graphs[i].get("maneuver", "")))
+        scan.junction.append(str(graphs[i].get("junction", "")))

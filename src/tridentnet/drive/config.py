@@ -29,3 +29,6 @@ class DriveConfig:
     imu_bias_deg: float = 1.0  # initial heading error of the integration (std)
     localisation_sigma: float = 0.02  # metres: localisation in the semantic map
     uturn_probability: float = 0.1  # a drive turns at a dead end on its way
+    # metres: no driven path bends tighter (a passenger car's turning circle is ~10-11 m across). A U-turn at
+    # a dead end swings out to this radius inside the turning circle (WorldConfig.turning_circle_radius).
+    min_turn_radius: float = 5.0

@@ -51,6 +51,11 @@ def lane_path(road_map: RoadMap, world: World, route: Route, config: DriveConfig
     centre_pts = np.concatenate(centre)
     offset = np.concatenate(offsets)
     offset = _lane_changes(road_map, route, offset, node_index, world, config, rng)
+    for k in range(1, len(route.nodes) - 1):  # U-turns: swing out to the turning radius around the apex
+        if route.nodes[k - 1] == route.nodes[k + 1]:
+            reach = int(2.0 * config.min_turn_radius / STEP)
+            i = node_index[k]
+            offset[max(0, i - reach): i + reach] = config.min_turn_radius
     offset = gaussian_filter1d(offset, config.lane_transition / STEP, mode="nearest")
     smooth_centre = gaussian_filter1d(centre_pts, 1.0 / STEP, axis=0, mode="nearest")
     t = tangents(smooth_centre)
@@ -63,7 +68,44 @@ def lane_path(road_map: RoadMap, world: World, route: Route, config: DriveConfig
     path = path + wander[:, None] * np.stack([-t[:, 1], t[:, 0]], -1)
     dense = resample(path, STEP)
     s_nodes = arc_length(path)[np.asarray(node_index)] * (arc_length(dense)[-1] / max(arc_length(path)[-1], 1e-9))
-    return dense, s_nodes
+    limited = resample(limit_curvature(dense, config.min_turn_radius), STEP)  # corners cut: slightly shorter
+    s_nodes = s_nodes * (arc_length(limited)[-1] / max(arc_length(dense)[-1], 1e-9))
+    return limited, s_nodes
+
+
+def curvature(path: np.ndarray) -> np.ndarray:
+    """Unsigned curvature (M,) of a polyline, 1/m, from the turn of its tangent per metre."""
+    t = tangents(path)
+    heading = np.unwrap(np.arctan2(t[:, 1], t[:, 0]))
+    s = arc_length(path)
+    if len(s) < 3:
+        return np.zeros(len(s))
+    return np.abs(np.gradient(heading, np.maximum.accumulate(s + np.arange(len(s)) * 1e-9)))
+
+
+def limit_curvature(path: np.ndarray, min_radius: float, rounds: int = 40) -> np.ndarray:
+    """The path with every bend tighter than ``min_radius`` relaxed: repeated local smoothing where it is too
+    tight (a corner cut is a wider arc), the rest of the path untouched."""
+    out = path.copy()
+    for _ in range(rounds):
+        tight = curvature(gaussian_filter1d(out, 0.5 / STEP, axis=0, mode="nearest")) > 1.0 / min_radius
+        if not tight.any():
+            break
+        weight = np.clip(3.0 * gaussian_filter1d(tight.astype(float), min_radius / STEP, mode="constant"), 0.0, 1.0)
+        smooth = gaussian_filter1d(out, 0.5 * min_radius / STEP, axis=0, mode="nearest")
+        out = out + weight[:, None] * (smooth - out)
+    return out
+
+
+def tightest_radius_ahead(drive: Drive, horizon: float) -> np.ndarray:
+    """(T,) the smallest turn radius, metres, of the driven path over the next ``horizon`` metres of each frame."""
+    kappa = curvature(gaussian_filter1d(drive.path, 0.5 / STEP, axis=0, mode="nearest"))
+    s = arc_length(drive.path)
+    lo = np.searchsorted(s, drive.path_s)
+    hi = np.searchsorted(s, drive.path_s + horizon, side="right")
+    # running maxima over windows: a sparse table would be faster, the paths are short enough for this
+    worst = np.array([kappa[a:max(a + 1, b)].max() for a, b in zip(lo, np.minimum(hi, len(s)), strict=True)])
+    return 1.0 / np.maximum(worst, 1e-9)
 
 
 def _lane_changes(road_map: RoadMap, route: Route, offset: np.ndarray, node_index: list[int], world: World,

@@ -26,7 +26,7 @@ from tridentnet.data.layout import find_segments
 from tridentnet.data.meta import Conventions
 from tridentnet.data.scan import scan_segments
 from tridentnet.drive.config import DriveConfig
-from tridentnet.drive.simulator import simulate
+from tridentnet.drive.simulator import simulate, tightest_radius_ahead
 from tridentnet.generate.samples import SampleConfig, drive_labels, road_raster, write_drive
 from tridentnet.maps import ODBL_NOTICE
 from tridentnet.osm.ingest import RoadMap, read_map
@@ -150,6 +150,8 @@ def _generate_drive(task: tuple[str, int, str, RegionSplit]) -> tuple[int, int]:
     if config.preset == "intersection":
         is_sample = np.array([junction != "none" for _, junction in labels])
     is_sample &= np.arange(len(is_sample)) % config.sample_every == 0
+    # a future no car could drive (a bend tighter than the turning radius) is no ground truth
+    is_sample &= tightest_radius_ahead(drive, config.sample.horizon_m + 3.0) >= config.drive.min_turn_radius - 1e-6
     write_drive(Path(tmp), _STATE["map"], _STATE["world"], route, drive, is_sample, _STATE["roads"],
                 _STATE["raster_origin"], config.sample, labels)
     return k, len(_loader_samples(Path(tmp)))

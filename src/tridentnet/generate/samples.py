@@ -76,20 +76,45 @@ def road_raster(road_map: RoadMap, origin: np.ndarray, shape: tuple[int, int], c
     return raster
 
 
+TURN_CURVATURE = 1.0 / 60.0  # 1/m: the path is turning where it bends tighter than this
+TURN_GAP_M = 4.0  # turning stretches of one side closer than this along the path are one turn
+
+
+def single_turns(heading: np.ndarray, s: np.ndarray) -> list[float]:
+    """The separate turns (signed degrees, left > 0) of a path given its heading (rad) at arc positions s:
+    stretches of one turning side, bending tighter than TURN_CURVATURE, merged across short straight gaps."""
+    dtheta = np.diff(heading)
+    ds = np.maximum(np.diff(s), 1e-9)
+    side = np.where(np.abs(dtheta / ds) > TURN_CURVATURE, np.sign(dtheta), 0.0)
+    turns: list[list[float]] = []  # [sign, angle, end s]
+    for k in np.flatnonzero(side):
+        if turns and turns[-1][0] == side[k] and s[k] - turns[-1][2] <= TURN_GAP_M:
+            turns[-1][1] += dtheta[k]
+            turns[-1][2] = s[k + 1]
+        else:
+            turns.append([side[k], dtheta[k], s[k + 1]])
+    return [math.degrees(t[1]) for t in turns]
+
+
 def maneuver_label(drive: Drive, i: int, horizon: float) -> str:
-    """lane_following, left_turn, right_turn, sharp_left/right_turn or u_turn over the next ``horizon`` metres."""
+    """The maneuver over the next ``horizon`` metres, from the path's turning (not only its end heading):
+    lane_following, left_turn / right_turn (>= 25 deg), sharp_left_turn / sharp_right_turn (>= 100 deg),
+    u_turn (one turn >= 150 deg), s_bend (turns >= 25 deg to both sides). Several turns to one side (a double
+    left) are labelled by the largest."""
     s = drive.path_s
-    j = int(np.searchsorted(s, s[i] + horizon))
-    j = min(j, len(s) - 1)
-    turn = math.degrees(float(drive.heading[j] - drive.heading[i]))
+    j = min(int(np.searchsorted(s, s[i] + horizon)), len(s) - 1)
+    turns = [t for t in single_turns(drive.heading[i:j + 1], s[i:j + 1]) if abs(t) >= 25]
+    if not turns:
+        return "lane_following"
+    if min(turns) < 0 < max(turns):
+        return "s_bend"
+    turn = max(turns, key=abs)
     side = "left" if turn > 0 else "right"
     if abs(turn) >= 150:
         return "u_turn"
     if abs(turn) >= 100:
         return f"sharp_{side}_turn"
-    if abs(turn) >= 25:
-        return f"{side}_turn"
-    return "lane_following"
+    return f"{side}_turn"
 
 
 def junction_label(road_map: RoadMap, route: Route, route_s: np.ndarray, s_now: float, horizon: float,
@@ -126,6 +151,20 @@ def write_drive(out: Path, road_map: RoadMap, world: World, route: Route, drive:
         save_indexed_png(out / "routed" / f"{i}.png", plan_img, RASTER_COLOURS)
 
 
+def route_heading(nodes: np.ndarray, nodes_s: np.ndarray, k: int, s_ego: float) -> float:
+    """The route's heading (rad) at plan node k: its tangent (from the neighbours' chord), except where the route
+    turns back on itself (a U-turn at a dead end, whose neighbours coincide): there, the direction of the leg
+    the ego is on (arriving before the node, leaving after it)."""
+    a, b = max(0, k - 1), min(len(nodes) - 1, k + 1)
+    incoming, outgoing = nodes[k] - nodes[a], nodes[b] - nodes[k]
+    chord = nodes[b] - nodes[a]
+    legs = float(np.linalg.norm(incoming) + np.linalg.norm(outgoing))
+    if legs > 0 and np.linalg.norm(chord) < 0.5 * legs:  # reversal: the chord is no tangent
+        leg = incoming if (s_ego <= nodes_s[k] and a < k) or b == k else outgoing
+        return math.atan2(float(leg[1]), float(leg[0]))
+    return math.atan2(float(chord[1]), float(chord[0]))
+
+
 def _plan_graph(nodes: np.ndarray, nodes_s: np.ndarray, feats: list[set[str]], gps: np.ndarray, s_ego: float,
                 config: SampleConfig) -> dict[str, Any]:
     """The plan graph of one frame: nodes around the route waypoint closest to the GPS position, relative to it
@@ -134,8 +173,7 @@ def _plan_graph(nodes: np.ndarray, nodes_s: np.ndarray, feats: list[set[str]], g
     if len(near) == 0:
         near = np.array([int(np.argmin(np.abs(nodes_s - s_ego)))])
     closest = int(near[np.argmin(np.linalg.norm(nodes[near] - gps, axis=1))])
-    a, b = max(0, closest - 1), min(len(nodes) - 1, closest + 1)  # the route's tangent at the waypoint
-    heading = math.atan2(*(nodes[b] - nodes[a])[::-1])
+    heading = route_heading(nodes, nodes_s, closest, s_ego)
     past = list(range(max(0, closest - config.traversed + 1), closest + 1))
     future = list(range(closest + 1, min(len(nodes), closest + 1 + config.planned)))
     ids = past + future

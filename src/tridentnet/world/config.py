@@ -20,6 +20,7 @@ class WorldConfig:
     crosswalk_length: float = 3.0  # along the road
     stripe: float = 0.5  # zebra stripe width (and gap)
     junction_margin: float = 1.0  # extra radius of a junction's paved area
+    turning_circle_radius: float = 7.0  # metres: the paved disc at a dead end (room for a U-turn)
     noise_blobs_per_km2: float = 600.0  # perception noise: misclassified blobs
     noise_holes_per_km2: float = 300.0  # and unmapped holes
     seed: int = 0

@@ -1,7 +1,7 @@
 """The true world of a map and its semantic raster (DESIGN §4 classes), rendered once at 0.2 m/px.
 
 OSM is coarse: the true road geometry is OSM's moved by a smooth random displacement field. Roads get
-widths from their lane counts, junctions a paved disc, urban roads sidewalks (others a vegetation verge),
+widths from their lane counts, junctions a paved disc, dead ends a turning circle, urban roads sidewalks (others a vegetation verge),
 lanes dashed or solid markings, crossings zebra crosswalks; OSM's vegetation polygons and mapped sidewalks
 are drawn too. Optional perception noise (misclassified blobs, unmapped holes) mimics an automatically built
 semantic map. A crop is one affine warp of the raster (:meth:`World.crop`).
@@ -116,6 +116,10 @@ def build_world(road_map: RoadMap, config: WorldConfig | None = None, noise: boo
             canvas.line(pts, width + 2 * config.verge_width, SemanticClass.VEGETATION)
     for sidewalk in road_map.sidewalks:
         canvas.line(world.true_points(sidewalk), 2.0, SemanticClass.SIDEWALK)
+    dead_ends = [n for n, d in road_map.degree.items() if d == 1]
+    for node in dead_ends:  # the kerb of a turning circle
+        canvas.disc(world.true_points(road_map.xy[node][None])[0],
+                    config.turning_circle_radius + config.sidewalk_width, SemanticClass.SIDEWALK)
     for way, pts in ways:
         canvas.line(pts, road_width(way, config), SemanticClass.ROAD)
     for way, pts in ways:
@@ -123,6 +127,8 @@ def build_world(road_map: RoadMap, config: WorldConfig | None = None, noise: boo
     junctions = _junction_radii(road_map, config)
     for node, radius in junctions.items():
         canvas.disc(world.true_points(road_map.xy[node][None])[0], radius, SemanticClass.ROAD)
+    for node in dead_ends:
+        canvas.disc(world.true_points(road_map.xy[node][None])[0], config.turning_circle_radius, SemanticClass.ROAD)
     _crosswalks(canvas, road_map, world, config)
     if noise:
         _perception_noise(world, config)
