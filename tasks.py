@@ -10,7 +10,9 @@ The virtual environment is (re)installed whenever pyproject.toml changes.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
+import shutil
 import subprocess
 import sys
 import venv
@@ -21,11 +23,13 @@ VENV = ROOT / ".venv"
 BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 PY = BIN / "python"
 
-DEMO_DATA = ROOT / "data" / "helsinki"
-DEMO_CACHE = ROOT / "data" / "cache"
-DEMO_RUN = ROOT / "runs" / "helsinki-stpf"
 DEMO_SAMPLES = os.environ.get("TRIDENTNET_DEMO_SAMPLES", "4000")
 DEMO_EPOCHS = os.environ.get("TRIDENTNET_DEMO_EPOCHS", "10")
+DEMO_EVERY = "8"  # a sample every 0.8 s of driving: ~70 short drives for 4,000 samples, few near copies
+DEMO_DATA = ROOT / "data" / f"helsinki-{DEMO_SAMPLES}-every{DEMO_EVERY}"  # its size in its name: never reused wrongly
+DEMO_CACHE = ROOT / "data" / "cache"
+DEMO_RUN = ROOT / "runs" / "helsinki-stpf"
+HEADLINE = ("ade_full", "fde", "mde", "dac_full")
 
 
 def run(*args: str | Path) -> None:
@@ -54,13 +58,31 @@ def main_job() -> None:
     """Generate a dataset from the embedded Helsinki map, train TridentNetV2-STPF on it, evaluate it."""
     cli = BIN / "tridentnet"
     if not (DEMO_DATA / "meta.json").exists():
+        shutil.rmtree(DEMO_DATA, ignore_errors=True)  # an interrupted generation: start it again
         run(cli, "generate", "--map", "helsinki", "--out", DEMO_DATA, "--preset", "nominal", "--samples", DEMO_SAMPLES,
-            "--sample-every", "4", "--seed", "0")
+            "--sample-every", DEMO_EVERY, "--seed", "0")
     run(cli, "dataset", "info", DEMO_DATA)
+    if DEMO_RUN.exists():
+        print(f"removing the previous demo run {DEMO_RUN}", flush=True)
+        shutil.rmtree(DEMO_RUN)
     run(cli, "train", "--data", DEMO_DATA, "--model", "tridentnet_v2", "--variant", "stpf", "--epochs", DEMO_EPOCHS,
         "--out", DEMO_RUN, "--cache-dir", DEMO_CACHE, "--accelerator", "auto", "--devices", "1")
     run(cli, "evaluate", "--checkpoint", DEMO_RUN / "checkpoints" / "best.ckpt", "--data", DEMO_DATA,
         "--cache-dir", DEMO_CACHE, "--json", DEMO_RUN / "eval.json")
+    verdict(DEMO_RUN / "eval.json")
+
+
+def verdict(report_path: Path) -> None:
+    """One line per headline metric: does the model beat following the plan, outside the 95 % intervals?"""
+    results = json.loads(report_path.read_text())["results"]
+    model, plan = next(iter(results.values())), results["follow the plan"]
+    print("\nagainst follow the plan (drive-level 95 % intervals):")
+    for key in HEADLINE:
+        better = model[key] > plan[key] if key == "dac_full" else model[key] < plan[key]
+        (lo, hi), (plo, phi) = model["ci95"][key], plan["ci95"][key]
+        clear = (lo > phi) if key == "dac_full" else (hi < plo)
+        word = "beats it, outside the intervals" if clear else "beats it" if better else "DOES NOT beat it"
+        print(f"  {key.upper():<9} model {model[key]:.3f}  plan {plan[key]:.3f}  -> {word}")
 
 
 def test_job(extra: list[str]) -> None:

@@ -83,7 +83,18 @@ def test_evaluate_prints_table_and_writes_json(trained: Path, fixture_dataset: P
                  "--cache-dir", str(shared_cache), "--json", str(tmp_path / "same.json")]) == 0
     report = json.loads(out.read_text())
     results = report["results"]
-    assert set(results) == {"TridentNetV2-STPF", "follow the plan", "constant velocity"}
+    assert set(results) == {"TridentNetV2-STPF", "follow the plan", "constant velocity", "ground truth"}
+    truth = results["ground truth"]
+    assert truth["ade_full"] == 0.0 and truth["fde"] == 0.0 and 0.9 <= truth["dac_full"] <= 1.0
+    assert report["recipe"] == "default" and report["drives"] >= 1
+    modes = report["modes"]
+    assert 0.0 <= modes["entropy_min"] <= modes["entropy_mean"] <= modes["entropy_max"] <= modes["entropy_uniform"]
+    assert sum(modes["argmax_counts"]) == report["samples"] and modes["argmax_distinct"] >= 1
+    lo, hi = results["TridentNetV2-STPF"]["ci95"]["ade_full"]
+    assert lo <= results["TridentNetV2-STPF"]["ade_full"] <= hi
+    assert sum(row["samples"] for row in report["by_maneuver"]["ground truth"].values()) == report["samples"]
+    for column in ("WRONG_SIDE", "by maneuver", "prior entropy"):
+        assert column in printed
     model = results["TridentNetV2-STPF"]
     assert 0.0 <= model["dac_full"] <= model["dac_half"] <= 1.0
     assert model["min_ade_12"] <= model["min_ade_1"] + 1e-9 and model["ade_half"] >= 0

@@ -168,3 +168,39 @@ def test_multimodal_metric_miss_rate() -> None:
         fde = min_k_errors(torch.from_numpy(means), torch.from_numpy(probs), torch.from_numpy(gt), k)["min_fde"]
         assert abs(float(got[f"miss_rate_{k}"]) - float((fde > 2.0).double().mean())) < 1e-12
     assert float(got["min_ade_12"]) <= float(got["min_ade_3"]) <= float(got["min_ade_1"])
+
+
+def test_non_finite_predictions_fail_every_metric() -> None:
+    from tridentnet.metrics.report import per_sample
+
+    semantic = torch.ones(2, 400, 400, dtype=torch.uint8)  # all road
+    gt = torch.zeros(2, 10, 2)
+    pred = torch.zeros(2, 10, 2)
+    pred[1, 3, 0] = float("nan")
+    full, half = drivable_area_compliance(pred, semantic, resolution=0.2)
+    assert full.tolist() == [True, False] and half.tolist() == [True, False]
+    values = per_sample(pred, gt, semantic, 0.2)
+    assert values["dac_full"].tolist() == [1.0, 0.0] and values["ade_full"][1] == float("inf")
+
+
+def test_bootstrap_resamples_whole_drives() -> None:
+    from tridentnet.metrics.report import bootstrap_ci
+
+    # two drives: 99 samples at 0 and one sample at 100. A draw of two drives is (0, 0) -> mean 0, (0, 1) ->
+    # 100 / 100 = 1 or (1, 1) -> 100, with chances 1/4, 1/2, 1/4; resampling samples would stay near 1
+    values = np.r_[np.zeros(99), 100.0]
+    groups = np.r_[np.zeros(99), 1]
+    lo, hi = bootstrap_ci(values, groups, draws=2000)
+    assert lo == 0.0 and hi == 100.0
+    same = bootstrap_ci(np.full(10, 3.0), np.arange(10))
+    assert same == (3.0, 3.0)
+
+
+def test_wrong_side_rate_counts_turns_only() -> None:
+    from tridentnet.metrics.report import wrong_side_rate
+
+    gt_y = np.array([10.0, 10.0, -8.0, 5.0, 0.5])
+    pred_y = np.array([9.0, -3.0, -6.0, -5.0, -1.0])
+    labels = np.array(["left_turn", "sharp_left_turn", "right_turn", "lane_following", "left_turn"])
+    rate, n = wrong_side_rate(pred_y, gt_y, labels)  # the lane following and the 0.5 m "turn" do not count
+    assert n == 3 and rate == pytest.approx(1 / 3)

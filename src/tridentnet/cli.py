@@ -63,9 +63,9 @@ def cmd_train(args: argparse.Namespace) -> None:
     from tridentnet.training.train import TrainConfig, train
 
     model = recipe_model(args.recipe, ModelConfig(model=args.model, variant=args.variant))
-    if args.no_ll_clamp or args.no_mse:  # ablation switches on top of the recipe
+    if args.no_ll_clamp or args.no_mse or args.mse_mode:  # ablation switches on top of the recipe
         loss = dataclasses.replace(model.loss, ll_clamp=None if args.no_ll_clamp else model.loss.ll_clamp,
-                                   mse=not args.no_mse)
+                                   mse=not args.no_mse, mse_mode=args.mse_mode or model.loss.mse_mode)
         model = dataclasses.replace(model, loss=loss, recipe=f"{args.recipe}+ablation")
     optim = recipe_optim(args.recipe, OptimConfig(lr=args.lr))
     config = TrainConfig(
@@ -83,14 +83,11 @@ def cmd_train(args: argparse.Namespace) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
-    from tridentnet.training.evaluate import OUR_COLUMNS, PAPER_COLUMNS, evaluate, format_table, write_json
+    from tridentnet.training.evaluate import evaluate, format_report, write_json
 
     report = evaluate(Path(args.checkpoint), Path(args.data), split=args.split, batch_size=args.batch_size,
                       device=args.device, cache_dir=Path(args.cache_dir) if args.cache_dir else None)
-    print(f"{report['split']}: {report['samples']} samples of {report['data']}")
-    print(format_table(report["results"], PAPER_COLUMNS))
-    print()
-    print(format_table(report["results"], OUR_COLUMNS))
+    print(format_report(report))
     if args.json:
         write_json(Path(args.json), report)
         print(f"wrote {args.json}")
@@ -266,6 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--limit-val-batches", type=float, default=1.0)
     p.add_argument("--no-mse", action="store_true", help="ablation: drop the MSE term of the loss")
     p.add_argument("--no-ll-clamp", action="store_true", help="ablation: do not clamp the log-likelihood")
+    p.add_argument("--mse-mode", choices=("posterior", "closest"),
+                   help="ablation: the mode the MSE term trains (default: the recipe's)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("show", help="draw a sample (and a checkpoint's predicted modes) as a PNG")

@@ -45,9 +45,11 @@ class GeneratorConfig:
     samples: dict[str, int] = field(default_factory=lambda: dict(zip(SPLITS, PRESETS["nominal"], strict=True)))
     seed: int = 0
     min_route_m: float = 150.0
-    max_route_m: float = 900.0  # shorter drives: more of them, more variety per sample
+    max_route_m: float = 400.0  # short drives: many of them, more variety per sample
     sample_every: int = 1  # every n-th frame (10 Hz) is a sample, the others only carry poses
-    split_buffer_m: float = 40.0
+    # metres between the train and test regions: more than a crop (57 m to its corner) or the baseline's
+    # raster (71 m) can see, so no test crop shows a place a training crop showed
+    split_buffer_m: float = 75.0
     world: WorldConfig = field(default_factory=WorldConfig)
     drive: DriveConfig = field(default_factory=DriveConfig)
     sample: SampleConfig = field(default_factory=SampleConfig)

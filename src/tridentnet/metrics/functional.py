@@ -43,7 +43,8 @@ def drivable_area_compliance(
     """Per-sample compliance (full, half), bool (B,), of pred (B, H, 2) on class-id crops semantic (B, S, S).
 
     A trajectory is non-compliant when any of its waypoints falls on a sidewalk or vegetation cell of its
-    own crop; unknown cells and points outside the crop are not violations.
+    own crop; unknown cells and points outside the crop are not violations. A non-finite waypoint is a
+    violation (a NaN lies in no cell, but it is no drivable trajectory either).
     """
     if pred.dim() != 3 or semantic.dim() != 3 or pred.shape[0] != semantic.shape[0]:
         raise ValueError(f"expected pred (B, H, 2) and semantic (B, S, S), got {tuple(pred.shape)}, "
@@ -54,7 +55,7 @@ def drivable_area_compliance(
     index = torch.arange(batch, device=semantic.device)[:, None]
     classes = semantic[index, rows.clamp(0, size - 1), cols.clamp(0, size - 1)]  # (B, H)
     bad_class = torch.tensor([int(c) for c in NON_COMPLIANT], device=semantic.device, dtype=classes.dtype)
-    violation = inside & torch.isin(classes, bad_class)  # (B, H)
+    violation = (inside & torch.isin(classes, bad_class)) | ~torch.isfinite(pred).all(-1)  # (B, H)
     half = half_horizon(pred.shape[1])
     return ~violation.any(-1), ~violation[:, :half].any(-1)
 

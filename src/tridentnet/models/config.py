@@ -93,6 +93,9 @@ class LossConfig:
     # "sum_xy": squared distance summed over x and y, mean over waypoints (2x "mean")
     mse_reduction: Literal["mean", "sum_xy"] = "mean"
     kl_weight: float = 1.0  # weight of KL(q || p) in -ELBO (1: the paper's Eq. 1)
+    # which mode the MSE term trains: "posterior" (q's arg-max, the paper) or "closest" (the mode nearest the
+    # truth, winner-takes-all: each mode specialises, the modes cannot collapse into one)
+    mse_mode: Literal["posterior", "closest"] = "posterior"
 
 
 @dataclass(frozen=True)

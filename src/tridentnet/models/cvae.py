@@ -123,7 +123,10 @@ def cvae_loss_terms(
         log_lik = log_lik.clamp(max=config.ll_clamp)
     kl = (log_q.exp() * (log_q - log_p)).sum(-1)  # (B,) KL(q || p)
     elbo = log_lik.mean(-1) - config.kl_weight * kl  # (B,)
-    best = log_w.argmax(-1)  # (B,)
+    if config.mse_mode == "closest":
+        best = (modes.means - target[:, None]).pow(2).sum(-1).mean(-1).argmin(-1)  # (B,)
+    else:
+        best = log_w.argmax(-1)  # (B,)
     best_mean = modes.means[torch.arange(target.shape[0], device=target.device), best]  # (B, H, 2)
     squared = (best_mean - target).pow(2)  # (B, H, 2)
     mse = squared.mean((-2, -1)) if config.mse_reduction == "mean" else squared.sum(-1).mean(-1)  # (B,)

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
@@ -15,6 +17,7 @@ from tridentnet import TridentError
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataset, collate_batch, open_split
 from tridentnet.metrics import TrajectoryMetrics
+from tridentnet.metrics.report import PER_SAMPLE, bootstrap_ci, breakdown, entropy, per_sample, wrong_side_rate
 from tridentnet.models.baselines import constant_velocity, follow_plan
 from tridentnet.training.module import load_checkpoint, loader_for
 
@@ -23,8 +26,15 @@ OUR_COLUMNS = ("min_ade_1", "min_ade_3", "min_ade_12", "min_fde_1", "min_fde_3",
                "miss_rate_1", "miss_rate_12", "nll")
 
 
+GROUND_TRUTH = "ground truth"
+BASELINES = ("follow the plan", "constant velocity")
+
+
 def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int = 64, device: str = "cpu",
              cache_dir: Path | None = None, loader: LoaderConfig | None = None) -> dict[str, Any]:
+    """The model, the two reference baselines and the ground truth itself (whose DAC is the ceiling) on a
+    split: Table 1 and our metrics, drive-level 95 % bootstrap intervals, per-maneuver and per-junction
+    breakdowns, the wrong-side rate on turns, and how the model uses its modes."""
     module = load_checkpoint(checkpoint, device)
     config = module.model_config
     loader = loader_for(config, loader)
@@ -35,29 +45,93 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
     if len(dataset) == 0:
         raise TridentError(f"{data}/{split}: no samples with a full horizon")
     resolution = cache.resolution
-    metrics = {name: TrajectoryMetrics(resolution).to(device)
-               for name in (config.name, "follow the plan", "constant velocity")}
+    names = (config.name, *BASELINES, GROUND_TRUTH)
+    metrics = {name: TrajectoryMetrics(resolution).to(device) for name in names}
+    samples: dict[str, list[dict[str, np.ndarray]]] = {name: [] for name in names}
+    prior: list[torch.Tensor] = []
+    spread: list[torch.Tensor] = []
     loader_ = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=collate_batch)
     with torch.inference_mode():
         for batch in tqdm(loader_, desc=f"evaluate {split}", unit="batch", disable=None):
             batch = {k: v.to(device) for k, v in batch.items()}
             gen = module.net.generate(batch)
             target, semantic = batch["target"], batch["semantic"]
+            predictions = {
+                config.name: gen.trajectory,
+                "follow the plan": follow_plan(batch["plan_xy"], batch["plan_flags"], loader.traversed,
+                                               loader.horizon, loader.spacing),
+                "constant velocity": constant_velocity(batch["history"], loader.horizon, loader.spacing),
+                GROUND_TRUTH: target,
+            }
             metrics[config.name].update(gen.trajectory, target, semantic, gen.means, gen.covariances,
                                         gen.probabilities)
-            plan = follow_plan(batch["plan_xy"], batch["plan_flags"], loader.traversed, loader.horizon,
-                               loader.spacing)
-            metrics["follow the plan"].update(plan, target, semantic)
-            metrics["constant velocity"].update(constant_velocity(batch["history"], loader.horizon,
-                                                                  loader.spacing), target, semantic)
+            for name in names[1:]:
+                metrics[name].update(predictions[name], target, semantic)
+            for name, pred in predictions.items():
+                samples[name].append(per_sample(pred, target, semantic, resolution))
+            prior.append(gen.probabilities.cpu())
+            ends = gen.means[:, :, -1]  # (B, K, 2): how far apart the modes end
+            spread.append(torch.cdist(ends, ends).mean((-2, -1)).cpu())
+    values = {name: {k: np.concatenate([b[k] for b in batches]) for k in batches[0]}
+              for name, batches in samples.items()}
+    drives = np.asarray(cache.info["segment"])
+    maneuver = np.asarray(cache.info.get("maneuver") or [""] * len(dataset))
+    junction = np.asarray(cache.info.get("junction") or [""] * len(dataset))
+    gt_y = values[GROUND_TRUTH]["final_y"]
+    results = {name: m.compute() for name, m in metrics.items()}
+    for name in names:
+        wrong, turns = wrong_side_rate(values[name]["final_y"], gt_y, maneuver)
+        results[name]["wrong_side"] = wrong
+        results[name]["ci95"] = {k: bootstrap_ci(values[name][k], drives) for k in PER_SAMPLE}
+    probabilities = torch.cat(prior)  # (N, K)
+    h = entropy(probabilities)
+    chosen = np.bincount(probabilities.argmax(-1).numpy(), minlength=probabilities.shape[-1])
     return {
         "checkpoint": str(checkpoint),
         "data": str(data),
         "split": split,
         "samples": len(dataset),
+        "drives": int(len(np.unique(drives))),
+        "recipe": config.recipe,
         "model": config.to_dict(),
-        "results": {name: m.compute() for name, m in metrics.items()},
+        "results": results,
+        "modes": {
+            "entropy_mean": float(h.mean()), "entropy_std": float(h.std()),
+            "entropy_min": float(h.min()), "entropy_max": float(h.max()),
+            "entropy_uniform": math.log(probabilities.shape[-1]),
+            "argmax_counts": chosen.tolist(), "argmax_distinct": int((chosen > 0).sum()),
+            "final_point_spread_m": float(torch.cat(spread).mean()),
+        },
+        "turn_samples": turns,
+        "by_maneuver": {name: breakdown(values[name], maneuver) for name in names},
+        "by_junction": {name: breakdown(values[name], junction) for name in names},
     }
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """The printed form of an evaluation: tables, intervals, breakdowns and mode use."""
+    results = report["results"]
+    model = next(iter(results))
+    lines = [f"{report['split']}: {report['samples']} samples in {report['drives']} drives of {report['data']}"
+             f" (recipe {report['recipe']})", format_table(results, PAPER_COLUMNS), "",
+             format_table(results, OUR_COLUMNS), "", "95 % intervals (drive-level bootstrap) and wrong-side rate "
+             f"on {report['turn_samples']} turns:"]
+    for name, row in results.items():
+        ci = "  ".join(f"{k.upper()} [{lo:.3f}, {hi:.3f}]" for k, (lo, hi) in row["ci95"].items())
+        lines.append(f"  {name:<22}{ci}  WRONG_SIDE {row['wrong_side']:.3f}")
+    for key, title in (("by_maneuver", "maneuver"), ("by_junction", "junction")):
+        lines += ["", f"by {title} (ADE_FULL / FDE / DAC_FULL; model | follow the plan | ground truth DAC):"]
+        for label, row in report[key][model].items():
+            plan, gt = report[key]["follow the plan"][label], report[key][GROUND_TRUTH][label]
+            lines.append(f"  {label or '(none)':<18}{row['samples']:>6}  {row['ade_full']:.3f} / {row['fde']:.3f} / "
+                         f"{row['dac_full']:.3f} | {plan['ade_full']:.3f} / {plan['fde']:.3f} / {plan['dac_full']:.3f}"
+                         f" | {gt['dac_full']:.3f}")
+    modes = report["modes"]
+    lines += ["", f"modes: prior entropy {modes['entropy_mean']:.3f} +- {modes['entropy_std']:.3f} nats "
+              f"(range {modes['entropy_min']:.3f}-{modes['entropy_max']:.3f}; uniform {modes['entropy_uniform']:.3f}),"
+              f" arg-max modes used {modes['argmax_distinct']} of {len(modes['argmax_counts'])} "
+              f"{modes['argmax_counts']}, final points {modes['final_point_spread_m']:.2f} m apart on average"]
+    return "\n".join(lines)
 
 
 def format_table(results: dict[str, dict[str, float]], columns: tuple[str, ...]) -> str:
@@ -66,7 +140,7 @@ def format_table(results: dict[str, dict[str, float]], columns: tuple[str, ...])
     cell = {c: max(12, len(c) + 2) for c in columns}
     lines = ["Method".ljust(width) + "".join(c.upper().rjust(cell[c]) for c in columns)]
     for name, values in results.items():
-        cells = "".join((f"{values[c]:.6f}" if c in values else "-").rjust(cell[c]) for c in columns)
+        cells = "".join((f"{values[c]:.4f}" if c in values else "-").rjust(cell[c]) for c in columns)
         lines.append(name.ljust(width) + cells)
     return "\n".join(lines)
 
