@@ -16,7 +16,8 @@ TURNS = ("left_turn", "right_turn", "sharp_left_turn", "sharp_right_turn")
 WRONG_SIDE_MIN_M = 2.0  # a turn counts for the wrong-side rate when the truth ends this far to one side
 
 
-def per_sample(pred: torch.Tensor, gt: torch.Tensor, semantic: torch.Tensor, resolution: float) -> dict[str, np.ndarray]:
+def per_sample(pred: torch.Tensor, gt: torch.Tensor, semantic: torch.Tensor,
+               resolution: float) -> dict[str, np.ndarray]:
     """ade_full, fde, mde (metres) and dac_full (0/1) per sample, (B,) each; non-finite predictions fail all."""
     finite = torch.isfinite(pred).all(-1).all(-1)
     errors = displacement_errors(torch.where(torch.isfinite(pred), pred, torch.zeros_like(pred)), gt)
