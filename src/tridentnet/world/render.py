@@ -3,8 +3,8 @@
 OSM is coarse: the true road geometry is OSM's moved by a smooth random displacement field. Roads get
 widths from their lane counts, junctions a paved disc, dead ends a turning circle, urban roads sidewalks
 (others a vegetation verge), lanes dashed or solid markings, crossings zebra crosswalks; OSM's vegetation
-polygons and mapped sidewalks are drawn too. Optional perception noise (misclassified blobs, unmapped holes) mimics an automatically built
-semantic map. A crop is one affine warp of the raster (:meth:`World.crop`).
+polygons and mapped sidewalks are drawn too. Optional perception noise (misclassified blobs, unmapped
+holes) mimics an automatically built semantic map. A crop is one affine warp of the raster (:meth:`World.crop`).
 """
 
 from __future__ import annotations
