@@ -101,6 +101,16 @@ def test_evaluate_prints_table_and_writes_json(trained: Path, fixture_dataset: P
     assert report["samples"] > 0
     last_epoch = json.loads((tmp_path / "same.json").read_text())["results"]["TridentNetV2-STPF"]
     assert set(last_epoch) == set(model)  # the exported weights evaluate like a checkpoint
+    # two runs aggregate to their mean and sample standard deviation (a hand-made second report)
+    other = json.loads(out.read_text())
+    other["results"]["TridentNetV2-STPF"]["ade_full"] = model["ade_full"] + 2.0
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    capsys.readouterr()
+    assert main(["aggregate", str(out), str(tmp_path / "other.json"), "--json", str(tmp_path / "agg.json")]) == 0
+    agg = json.loads((tmp_path / "agg.json").read_text())["aggregate"]["TridentNetV2-STPF"]["ade_full"]
+    assert agg["mean"] == pytest.approx(model["ade_full"] + 1.0) and agg["std"] == pytest.approx(2 ** 0.5)
+    assert "± " in capsys.readouterr().out
+    assert main(["aggregate", str(tmp_path / "nope.json")]) == 2
 
 
 def test_raster_baseline_trains_and_evaluates(fixture_dataset: Path, shared_cache: Path, tmp_path: Path,

@@ -93,6 +93,24 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
         print(f"wrote {args.json}")
 
 
+def cmd_aggregate(args: argparse.Namespace) -> None:
+    from tridentnet.training.evaluate import PAPER_COLUMNS, aggregate, format_aggregate, write_json
+
+    reports = []
+    for path in map(Path, args.reports):
+        try:
+            reports.append(json.loads(path.read_text()))
+        except (OSError, ValueError) as err:
+            raise TridentError(f"{path}: not a readable evaluation report ({err})") from err
+        if not isinstance(reports[-1], dict) or "results" not in reports[-1]:
+            raise TridentError(f"{path}: not an evaluation report (no 'results')")
+    summary = aggregate(reports)
+    print(format_aggregate(summary, (*PAPER_COLUMNS, "min_ade_12", "wrong_side")))
+    if args.json:
+        write_json(Path(args.json), {"reports": args.reports, "aggregate": summary})
+        print(f"wrote {args.json}")
+
+
 def cmd_show(args: argparse.Namespace) -> None:
     import torch
 
@@ -266,6 +284,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mse-mode", choices=("posterior", "closest"),
                    help="ablation: the mode the MSE term trains (default: the recipe's)")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("aggregate", help="mean and spread over runs (seeds) of evaluation reports")
+    p.add_argument("reports", nargs="+", help="eval.json files written by evaluate --json")
+    p.add_argument("--json", help="also write the aggregate here")
+    p.set_defaults(func=cmd_aggregate)
 
     p = sub.add_parser("show", help="draw a sample (and a checkpoint's predicted modes) as a PNG")
     p.add_argument("dir")

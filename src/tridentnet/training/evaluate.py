@@ -151,3 +151,29 @@ def write_json(path: Path, payload: dict[str, Any]) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(payload, indent=2))
     tmp.replace(path)
+
+
+def aggregate(reports: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
+    """Mean and sample standard deviation over runs (seeds) of every scalar metric, per method."""
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for name in reports[0]["results"]:
+        rows = [r["results"][name] for r in reports if name in r["results"]]
+        keys = [k for k, v in rows[0].items() if isinstance(v, int | float)]
+        out[name] = {}
+        for key in keys:
+            values = np.array([row[key] for row in rows], dtype=float)
+            spread = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+            out[name][key] = {"mean": float(values.mean()), "std": spread, "runs": len(values)}
+    return out
+
+
+def format_aggregate(summary: dict[str, dict[str, dict[str, float]]], columns: tuple[str, ...]) -> str:
+    width = max(len(name) for name in summary) + 2
+    lines = ["Method".ljust(width) + "".join(c.upper().rjust(18) for c in columns)]
+    for name, values in summary.items():
+        cells = "".join((f"{values[c]['mean']:.3f} ± {values[c]['std']:.3f}" if c in values else "-").rjust(18)
+                        for c in columns)
+        lines.append(name.ljust(width) + cells)
+    runs = max(v["runs"] for row in summary.values() for v in row.values())
+    lines.append(f"(mean ± standard deviation over {runs} runs)")
+    return "\n".join(lines)

@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# The recipe comparison and ablation of results/README.md: the README main job's data (4,000 Helsinki samples,
+# a sample every 8 frames), TridentNetV2-STPF, 10 epochs, seed 0, each run evaluated on the test split.
+#   bash results/recipes.sh [OUT]        (about 6 minutes a run on 2 CPU cores)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${1:-runs/recipes}
+T=.venv/bin/tridentnet
+DATA=data/helsinki-4000-every8
+[ -f $DATA/meta.json ] || $T generate --map helsinki --out $DATA --preset nominal --samples 4000 --sample-every 8 --seed 0
+run() {  # name, then train arguments
+  local name=$1; shift
+  $T train --data $DATA --epochs 10 --seed 0 --out "$OUT/$name" --cache-dir data/cache --accelerator cpu --devices 1 "$@"
+  $T evaluate --checkpoint "$OUT/$name/checkpoints/best.ckpt" --data $DATA --cache-dir data/cache --json "$OUT/$name/eval.json"
+}
+run default --recipe default
+run default-closest --recipe default --mse-mode closest
+run reference --recipe reference
