@@ -58,7 +58,8 @@ def cmd_train(args: argparse.Namespace) -> None:
     import dataclasses
 
     from tridentnet.models import ModelConfig
-    from tridentnet.models.recipes import recipe_model, recipe_optim
+    from tridentnet.models.recipes import recipe_model, recipe_part
+    from tridentnet.training.augment import AugmentConfig
     from tridentnet.training.module import OptimConfig
     from tridentnet.training.train import TrainConfig, train
 
@@ -67,7 +68,11 @@ def cmd_train(args: argparse.Namespace) -> None:
         loss = dataclasses.replace(model.loss, ll_clamp=None if args.no_ll_clamp else model.loss.ll_clamp,
                                    mse=not args.no_mse, mse_mode=args.mse_mode or model.loss.mse_mode)
         model = dataclasses.replace(model, loss=loss, recipe=f"{args.recipe}+ablation")
-    optim = recipe_optim(args.recipe, OptimConfig(lr=args.lr))
+    optim = recipe_part(args.recipe, "optim", OptimConfig(lr=args.lr))
+    augment = recipe_part(args.recipe, "augment", AugmentConfig())
+    if args.rotate_deg is not None:
+        augment = AugmentConfig(rotation_deg=args.rotate_deg)
+        model = dataclasses.replace(model, recipe=f"{args.recipe}+ablation")
     config = TrainConfig(
         epochs=args.epochs, batch_size=args.batch_size, seed=args.seed, checkpoint_every=args.checkpoint_every,
         num_workers=args.num_workers, accelerator=args.accelerator, devices=args.devices,
@@ -78,7 +83,7 @@ def cmd_train(args: argparse.Namespace) -> None:
     out = Path(args.out or default_out)
     summary = train(Path(args.data), out, model, optim, config,
                     cache_dir=Path(args.cache_dir) if args.cache_dir else None,
-                    resume=Path(args.resume) if args.resume else None)
+                    resume=Path(args.resume) if args.resume else None, augment=augment)
     print(f"best checkpoint: {summary['best_checkpoint']}")
 
 
@@ -281,6 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--limit-val-batches", type=float, default=1.0)
     p.add_argument("--no-mse", action="store_true", help="ablation: drop the MSE term of the loss")
     p.add_argument("--no-ll-clamp", action="store_true", help="ablation: do not clamp the log-likelihood")
+    p.add_argument("--rotate-deg", type=float, help="ablation: augment by random turns of up to this many degrees")
     p.add_argument("--mse-mode", choices=("posterior", "closest"),
                    help="ablation: the mode the MSE term trains (default: the recipe's)")
     p.set_defaults(func=cmd_train)

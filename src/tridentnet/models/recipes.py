@@ -18,11 +18,13 @@ RECIPES: dict[str, dict[str, Any]] = {
         "model": {"graph": {"position_scale": 1.0}, "cvae": {"bounds": "hard"},
                   "loss": {"mse_reduction": "mean", "kl_weight": 1.0}},
         "optim": {"schedule": "constant"},
+        "augment": {"rotation_deg": 0.0},
     },
     "default": {
         "model": {"graph": {"position_scale": 10.0}, "cvae": {"bounds": "soft"},
                   "loss": {"mse_reduction": "mean", "kl_weight": 1.0}},
         "optim": {"schedule": "cosine"},
+        "augment": {"rotation_deg": 0.0},
     },
 }
 RECIPE_NAMES = tuple(RECIPES)
@@ -45,8 +47,8 @@ def recipe_model(name: str, base: ModelConfig | None = None) -> ModelConfig:
     return _replace(base or ModelConfig(), {**RECIPES[name]["model"], "recipe": name})
 
 
-def recipe_optim(name: str, base: Any) -> Any:
-    """``base`` (an OptimConfig) with recipe ``name``'s optimiser choices."""
+def recipe_part(name: str, part: str, base: Any) -> Any:
+    """``base`` (an OptimConfig for part "optim", an AugmentConfig for "augment") with recipe ``name``'s choices."""
     if name not in RECIPES:
         raise TridentError(f"unknown recipe {name!r}; choose one of {', '.join(RECIPE_NAMES)}")
-    return _replace(base, RECIPES[name]["optim"])
+    return _replace(base, RECIPES[name][part])

@@ -17,6 +17,7 @@ from tridentnet.data.config import LoaderConfig
 from tridentnet.metrics import TrajectoryMetrics
 from tridentnet.models import ModelConfig, TrajectoryGenerator, build_model
 from tridentnet.models.io import load_model
+from tridentnet.training.augment import AugmentConfig, augment_batch
 
 CHECKPOINT_KIND = "tridentnet"
 
@@ -30,19 +31,24 @@ class OptimConfig:
 
 
 class TrajectoryModule(L.LightningModule):
-    def __init__(self, model: dict[str, Any], optim: dict[str, Any] | None = None, kind: str = CHECKPOINT_KIND):
+    def __init__(self, model: dict[str, Any], optim: dict[str, Any] | None = None, kind: str = CHECKPOINT_KIND,
+                 augment: dict[str, Any] | None = None):
         super().__init__()
         self.save_hyperparameters()
         self.model_config = ModelConfig.from_dict(model)
         self.optim_config = from_dict(OptimConfig, optim or {})
+        self.augment_config = from_dict(AugmentConfig, augment or {})
         self.net: TrajectoryGenerator = build_model(self.model_config)
         self.val_metrics = TrajectoryMetrics(self.model_config.resolution)
 
     @classmethod
-    def create(cls, model: ModelConfig, optim: OptimConfig | None = None) -> TrajectoryModule:
-        return cls(model=model.to_dict(), optim=to_dict(optim or OptimConfig()))
+    def create(cls, model: ModelConfig, optim: OptimConfig | None = None,
+               augment: AugmentConfig | None = None) -> TrajectoryModule:
+        return cls(model=model.to_dict(), optim=to_dict(optim or OptimConfig()),
+                   augment=to_dict(augment or AugmentConfig()))
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
+        batch = augment_batch(batch, self.augment_config)
         out = self.net(batch)
         size = batch["target"].shape[0]
         self.log("train/loss", out["loss"], prog_bar=True, on_step=True, on_epoch=True, batch_size=size)

@@ -19,6 +19,7 @@ from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataModule
 from tridentnet.models import ModelConfig
 from tridentnet.models.io import save_model
+from tridentnet.training.augment import AugmentConfig
 from tridentnet.training.module import OptimConfig, TrajectoryModule, loader_for, read_checkpoint
 
 
@@ -93,7 +94,7 @@ def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | N
 
 def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config: TrainConfig,
           loader: LoaderConfig | None = None, cache_dir: Path | None = None, resume: Path | None = None,
-          extra_callbacks: list[Any] | None = None) -> dict[str, Any]:
+          extra_callbacks: list[Any] | None = None, augment: AugmentConfig | None = None) -> dict[str, Any]:
     """Train and return a summary (best checkpoint, its val metrics)."""
     if resume is not None:
         raw = read_checkpoint(resume)
@@ -111,7 +112,7 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config:
         config=loader_for(model, loader), cache_dir=cache_dir, need_raster=model.model == "tridentnet",
     )
     datamodule.prepare_data()  # build caches up front so errors surface before any process is launched
-    module = TrajectoryModule.create(model, optim)
+    module = TrajectoryModule.create(model, optim, augment)
     try:
         trainer = build_trainer(out, config, extra_callbacks)
     except MisconfigurationException as err:
