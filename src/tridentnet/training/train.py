@@ -64,7 +64,8 @@ def _loggers(out: Path) -> list[Logger]:
 
 
 class LastCheckpoint(ModelCheckpoint):
-    """``last.ckpt`` with optimizer and loop state, every epoch (its own class: its own state key)."""
+    """``last.ckpt`` with optimizer and loop state, rewritten at the end of every epoch, so a killed run loses at
+    most one epoch (its own class: its own state key, even when --checkpoint-every is 1)."""
 
 
 def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | None = None) -> L.Trainer:
@@ -74,7 +75,8 @@ def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | N
                                every_n_epochs=config.checkpoint_every, save_top_k=-1, save_weights_only=True)
     best = ModelCheckpoint(dirpath=checkpoints, filename="best", monitor="val/ade_full", mode="min",
                            save_top_k=1, auto_insert_metric_name=False, save_weights_only=True)
-    last = LastCheckpoint(dirpath=checkpoints, save_top_k=0, save_last=True, every_n_epochs=1)
+    last = LastCheckpoint(dirpath=checkpoints, filename="last", save_top_k=1, every_n_epochs=1,
+                          enable_version_counter=False)
     return L.Trainer(
         default_root_dir=out,
         max_epochs=config.epochs,

@@ -1,0 +1,36 @@
+"""Training keeps its work: last.ckpt is written at every epoch end, so a crashed run resumes from it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import lightning as L
+import pytest
+import torch
+
+from tridentnet.models.recipes import recipe_model
+from tridentnet.training.module import OptimConfig
+from tridentnet.training.train import TrainConfig, train
+
+
+class _Crash(L.Callback):
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if trainer.current_epoch == 1:
+            raise RuntimeError("simulated crash in the second epoch")
+
+
+def test_a_crashed_run_resumes_from_its_last_epoch(fixture_dataset: Path, shared_cache: Path, tmp_path: Path) -> None:
+    config = TrainConfig(epochs=3, batch_size=16, accelerator="cpu", devices="1", limit_train_batches=2,
+                         limit_val_batches=1, checkpoint_every=5)
+    model = recipe_model("default")
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        train(fixture_dataset, tmp_path / "run", model, OptimConfig(), config, cache_dir=shared_cache,
+              extra_callbacks=[_Crash()])
+    last = tmp_path / "run" / "checkpoints" / "last.ckpt"
+    state = torch.load(last, map_location="cpu", weights_only=True)
+    assert state["epoch"] == 0 and state["global_step"] == 2 and "optimizer_states" in state
+    summary = train(fixture_dataset, tmp_path / "resumed", model, OptimConfig(), config, cache_dir=shared_cache,
+                    resume=last)
+    assert summary["epochs"] == 3
+    resumed = torch.load(tmp_path / "resumed" / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=True)
+    assert resumed["global_step"] == 6
