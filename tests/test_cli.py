@@ -61,6 +61,15 @@ def test_resume_continues_from_a_checkpoint(trained: Path, fixture_dataset: Path
     assert last["global_step"] == 2 * 3 + 2  # two resumed epochs of 3 steps, then one of 2
 
 
+def test_train_refuses_to_overwrite_a_run(trained: Path, fixture_dataset: Path) -> None:
+    before = sorted(p.name for p in (trained / "checkpoints").iterdir())
+    result = run_cli("train", "--data", str(fixture_dataset), "--out", str(trained), "--epochs", "1")
+    assert result.returncode == 2 and "holds a previous run" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert sorted(p.name for p in (trained / "checkpoints").iterdir()) == before
+    assert "train/loss_epoch" in (trained / "logs" / "metrics.csv").read_text()
+
+
 def test_resume_refuses_another_models_checkpoint(trained: Path, fixture_dataset: Path, tmp_path: Path) -> None:
     result = run_cli("train", "--data", str(fixture_dataset), "--model", "tridentnet", "--out", str(tmp_path / "r"),
                      "--resume", str(trained / "checkpoints" / "last.ckpt"))

@@ -211,3 +211,16 @@ def test_validation_holds_out_whole_drives(fixture_dataset: Path, shared_cache: 
     assert len(train) and len(val) and len(train) + len(val) == len(cache)
     assert not set(segment[train]) & set(segment[val])  # no drive on both sides
     assert len(set(segment[val])) == 1  # 3 segments, 10 %: one whole drive
+
+
+def test_near_copies_are_counted_by_place_heading_and_future() -> None:
+    from tridentnet.data.info import near_copy_fraction
+
+    straight = np.stack([np.arange(1, 11) * 3.0, np.zeros(10)], -1)
+    bend = straight + np.stack([np.zeros(10), np.linspace(0, 5, 10)], -1)
+    pose = np.array([[0, 0, 0], [1.0, 0.5, 0.1], [50, 0, 0], [0.5, 0, 0.05], [0.2, 0.2, 2.0]])
+    target = np.stack([straight, straight, straight, bend, straight])
+    # 0 and 1: close, 6 deg apart, same future -> copies; 2 is far; 3 is close but turns away (ADE 2.5 m);
+    # 4 is close but heads 115 deg away
+    assert near_copy_fraction(pose, target) == pytest.approx(2 / 5)
+    assert near_copy_fraction(pose[:1], target[:1]) == 0.0

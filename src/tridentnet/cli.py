@@ -64,15 +64,22 @@ def cmd_train(args: argparse.Namespace) -> None:
     from tridentnet.training.train import TrainConfig, train
 
     model = recipe_model(args.recipe, ModelConfig(model=args.model, variant=args.variant))
-    if args.no_ll_clamp or args.no_mse or args.mse_mode:  # ablation switches on top of the recipe
-        loss = dataclasses.replace(model.loss, ll_clamp=None if args.no_ll_clamp else model.loss.ll_clamp,
-                                   mse=not args.no_mse, mse_mode=args.mse_mode or model.loss.mse_mode)
-        model = dataclasses.replace(model, loss=loss, recipe=f"{args.recipe}+ablation")
     optim = recipe_part(args.recipe, "optim", OptimConfig(lr=args.lr))
     augment = recipe_part(args.recipe, "augment", AugmentConfig())
+    # ablation switches on top of the recipe; the recipe's name records them
+    changed = [f"{name}={value}" for name, value in (
+        ("no_mse", args.no_mse or None), ("no_ll_clamp", args.no_ll_clamp or None), ("mse_mode", args.mse_mode),
+        ("bounds", args.bounds), ("position_scale", args.position_scale), ("schedule", args.schedule),
+        ("rotate_deg", args.rotate_deg)) if value is not None]
+    loss = dataclasses.replace(model.loss, ll_clamp=None if args.no_ll_clamp else model.loss.ll_clamp,
+                               mse=not args.no_mse, mse_mode=args.mse_mode or model.loss.mse_mode)
+    cvae = dataclasses.replace(model.cvae, bounds=args.bounds or model.cvae.bounds)
+    graph = dataclasses.replace(model.graph, position_scale=args.position_scale or model.graph.position_scale)
+    recipe = "+".join([args.recipe, *changed])
+    model = dataclasses.replace(model, loss=loss, cvae=cvae, graph=graph, recipe=recipe)
+    optim = dataclasses.replace(optim, schedule=args.schedule or optim.schedule)
     if args.rotate_deg is not None:
         augment = AugmentConfig(rotation_deg=args.rotate_deg)
-        model = dataclasses.replace(model, recipe=f"{args.recipe}+ablation")
     config = TrainConfig(
         epochs=args.epochs, batch_size=args.batch_size, seed=args.seed, checkpoint_every=args.checkpoint_every,
         num_workers=args.num_workers, accelerator=args.accelerator, devices=args.devices,
@@ -286,6 +293,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--limit-val-batches", type=float, default=1.0)
     p.add_argument("--no-mse", action="store_true", help="ablation: drop the MSE term of the loss")
     p.add_argument("--no-ll-clamp", action="store_true", help="ablation: do not clamp the log-likelihood")
+    p.add_argument("--bounds", choices=("hard", "soft"), help="ablation: clamps or soft bounds (default: the recipe's)")
+    p.add_argument("--position-scale", type=float, help="ablation: metres per plan-position unit (recipe's)")
+    p.add_argument("--schedule", choices=("constant", "cosine"), help="ablation: learning-rate schedule (recipe's)")
     p.add_argument("--rotate-deg", type=float, help="ablation: augment by random turns of up to this many degrees")
     p.add_argument("--mse-mode", choices=("posterior", "closest"),
                    help="ablation: the mode the MSE term trains (default: the recipe's)")

@@ -98,6 +98,10 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config:
           loader: LoaderConfig | None = None, cache_dir: Path | None = None, resume: Path | None = None,
           extra_callbacks: list[Any] | None = None, augment: AugmentConfig | None = None) -> dict[str, Any]:
     """Train and return a summary (best checkpoint, its val metrics)."""
+    previous = out / "checkpoints"
+    if resume is None and previous.is_dir() and any(previous.iterdir()):
+        raise TridentError(f"{out}: holds a previous run; choose a new --out, or continue it with "
+                           f"--resume {previous / 'last.ckpt'}")
     if resume is not None:
         raw = read_checkpoint(resume)
         resumed = ModelConfig.from_dict(raw["hyper_parameters"]["model"])

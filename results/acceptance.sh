@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# The acceptance runs of results/README.md: NominalScenes-sized and IntersectionScenes-sized sets generated from
+# the embedded Helsinki map (a sample every 8 frames), TridentNetV2-STPF, EPOCHS epochs, seeds 0..2 with the
+# default recipe and seed 0 with the reference recipe; every run evaluated on its test split, then the seeds
+# aggregated.   bash results/acceptance.sh [OUT] [EPOCHS]    (2-core CPU: ~1 min an epoch on the nominal set)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${1:-runs/acceptance}
+EPOCHS=${2:-15}
+T=.venv/bin/tridentnet
+for preset in nominal intersection; do
+  [ -f data/$preset-every8/meta.json ] || $T generate --map helsinki --out data/$preset-every8 --preset $preset \
+      --sample-every 8 --seed 0
+done
+run() {  # preset, recipe, seed
+  local dir="$OUT/$1-$2-seed$3"
+  [ -f "$dir/eval.json" ] && return 0
+  if [ -f "$dir/checkpoints/last.ckpt" ]; then resume=(--resume "$dir/checkpoints/last.ckpt"); mv "$dir" "$dir.part"
+    resume=(--resume "$dir.part/checkpoints/last.ckpt"); else resume=(); fi
+  $T train --data data/$1-every8 --recipe "$2" --seed "$3" --epochs "$EPOCHS" --out "$dir" --cache-dir data/cache \
+      --accelerator cpu --devices 1 "${resume[@]}"
+  $T evaluate --checkpoint "$dir/checkpoints/best.ckpt" --data data/$1-every8 --cache-dir data/cache \
+      --json "$dir/eval.json"
+}
+for job in ${JOBS:-nominal:default:0 nominal:reference:0 intersection:default:0 nominal:default:1 \
+    nominal:default:2 intersection:default:1 intersection:default:2 intersection:reference:0}; do
+  IFS=: read -r preset recipe seed <<< "$job"
+  run "$preset" "$recipe" "$seed"
+done
+for preset in nominal intersection; do
+  ls "$OUT/$preset-default-seed"*/eval.json > /dev/null 2>&1 && \
+    $T aggregate "$OUT/$preset-default-seed"*/eval.json --json "$OUT/$preset-default.json"
+done
