@@ -23,6 +23,52 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected 0 or more, got {text}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return value
+
+
+def _batches(text: str) -> int | float:
+    """Lightning's limit: a whole number is a count of batches ("1", "2"), a decimal a fraction ("0.5", "1.0")."""
+    if text.strip().lstrip("+").isdigit():
+        value = int(text)
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"expected a batch count >= 1 or a fraction in (0, 1], got {text}")
+        return value
+    fraction = float(text)
+    if not 0 < fraction <= 1:
+        raise argparse.ArgumentTypeError(f"expected a batch count >= 1 or a fraction in (0, 1], got {text}")
+    return fraction
+
+
+PRECISIONS = ("64-true", "32-true", "16-mixed", "bf16-mixed", "16-true", "bf16-true", "64", "32", "16", "bf16")
+
+
+def _new_file(path: Path, what: str) -> None:
+    """A file we are about to write: its folder must exist, and it must not be a folder itself."""
+    if path.is_dir():
+        raise TridentError(f"{path}: is a folder; {what} needs a file name")
+    if not path.parent.is_dir():
+        raise TridentError(f"{path.parent}: no such folder for {what}")
+
+
+def _new_folder(path: Path) -> None:
+    """A dataset folder we are about to fill: not a file, and empty if it exists."""
+    if path.exists() and not path.is_dir():
+        raise TridentError(f"{path}: is a file; choose a folder")
+    if path.is_dir() and any(path.iterdir()):
+        raise TridentError(f"{path}: exists and is not empty; choose a new folder")
+
+
 def cmd_params(args: argparse.Namespace) -> None:
     from tridentnet.models import ModelConfig, build_model, count_parameters
 
@@ -46,8 +92,7 @@ def cmd_dataset_fixture(args: argparse.Namespace) -> None:
     from tridentnet.data.fixture import FixtureConfig, write_fixture
 
     out = Path(args.out)
-    if out.exists() and any(out.iterdir()):
-        raise TridentError(f"{out}: exists and is not empty; choose a new folder")
+    _new_folder(out)
     config = FixtureConfig(splits={"train": args.train_segments, "test": args.test_segments}, seed=args.seed,
                            wander=args.wander)
     frames = write_fixture(out, config)
@@ -97,6 +142,14 @@ def cmd_train(args: argparse.Namespace) -> None:
 def cmd_evaluate(args: argparse.Namespace) -> None:
     from tridentnet.training.evaluate import evaluate, format_report, write_json
 
+    import torch
+
+    if args.json:
+        _new_file(Path(args.json), "--json")
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise TridentError(f"--device {args.device}: this torch build sees no CUDA device (try --device cpu)")
+    if args.device.startswith("mps") and not torch.backends.mps.is_available():
+        raise TridentError(f"--device {args.device}: no Apple MPS device here (try --device cpu)")
     report = evaluate(Path(args.checkpoint), Path(args.data), split=args.split, batch_size=args.batch_size,
                       device=args.device, cache_dir=Path(args.cache_dir) if args.cache_dir else None)
     print(format_report(report))
@@ -201,6 +254,7 @@ def cmd_generate(args: argparse.Namespace) -> None:
     from tridentnet.generate.generator import generate, preset_config
     from tridentnet.maps import resolve_map
 
+    _new_folder(Path(args.out))
     config = preset_config(args.preset, args.samples, args.seed, args.sample_every)
     meta = generate(resolve_map(args.map), Path(args.out), config, workers=args.workers)
     counts = ", ".join(f"{split} {c['samples']} samples in {c['drives']} drives" for split, c in meta["counts"].items())
@@ -211,6 +265,9 @@ def cmd_town(args: argparse.Namespace) -> None:
     from tridentnet.osm.town import TownConfig, write_town
 
     out = Path(args.out)
+    _new_file(out, "town --out")
+    if out.exists():
+        raise TridentError(f"{out}: exists; choose a new file (nothing was overwritten)")
     summary = write_town(out, TownConfig(blocks_x=args.blocks, blocks_y=args.blocks, seed=args.seed))
     print(f"wrote {out}: " + ", ".join(f"{v} {k}" for k, v in summary.items()))
 
@@ -260,7 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--sample-every", type=_positive_int, default=1,
                    help="every n-th 10 Hz frame is a sample (fewer near copies); the rest only carry poses")
-    p.add_argument("--workers", type=int, default=0, help="processes (default: all cores)")
+    p.add_argument("--workers", type=_non_negative_int, default=0, help="processes (default: all cores)")
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("town", help="write a generated town as OSM XML (stop signs, signals, crossings)")
@@ -278,7 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="run folder (default runs/<model>-<variant>)")
     p.add_argument("--epochs", type=_positive_int, default=35)
     p.add_argument("--batch-size", type=_positive_int, default=32)
-    p.add_argument("--lr", type=float, default=9e-4)
+    p.add_argument("--lr", type=_positive_float, default=9e-4)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--checkpoint-every", type=_positive_int, default=5, help="epochs between checkpoints")
     p.add_argument("--resume", help="checkpoint to resume from (e.g. RUN/checkpoints/last.ckpt)")
@@ -286,11 +343,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--devices", default="auto", help="auto, a count, or a list such as 0,1")
     p.add_argument("--num-nodes", type=_positive_int, default=1)
     p.add_argument("--strategy", default="auto", help="auto, ddp, ddp_spawn, ...")
-    p.add_argument("--precision", default="32-true", help="32-true, bf16-mixed, 16-mixed, ...")
-    p.add_argument("--num-workers", type=int, default=0, help="data loader worker processes")
+    p.add_argument("--precision", default="32-true", choices=PRECISIONS)
+    p.add_argument("--num-workers", type=_non_negative_int, default=0, help="data loader worker processes")
     p.add_argument("--cache-dir", help="processed-dataset cache (default ~/.cache/tridentnet)")
-    p.add_argument("--limit-train-batches", type=float, default=1.0)
-    p.add_argument("--limit-val-batches", type=float, default=1.0)
+    p.add_argument("--limit-train-batches", type=_batches, default=1.0,
+                   help="a batch count (2) or a fraction of the epoch (0.5, 1.0)")
+    p.add_argument("--limit-val-batches", type=_batches, default=1.0)
     p.add_argument("--no-mse", action="store_true", help="ablation: drop the MSE term of the loss")
     p.add_argument("--no-ll-clamp", action="store_true", help="ablation: do not clamp the log-likelihood")
     p.add_argument("--bounds", choices=("hard", "soft"), help="ablation: clamps or soft bounds (default: the recipe's)")

@@ -50,6 +50,9 @@ class TrajectoryModule(L.LightningModule):
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         batch = augment_batch(batch, self.augment_config)
         out = self.net(batch)
+        if not torch.isfinite(out["loss"]):  # stop before the optimizer step writes NaN into the weights
+            raise TridentError(f"training stopped: non-finite loss {out['loss'].item()} at step {self.global_step} "
+                               f"(epoch {self.current_epoch}); check the data for NaN or infinite values")
         size = batch["target"].shape[0]
         self.log("train/loss", out["loss"], prog_bar=True, on_step=True, on_epoch=True, batch_size=size)
         self.log_dict({f"train/{k}": v for k, v in out.items() if k != "loss"}, on_step=True, on_epoch=True,

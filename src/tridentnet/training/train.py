@@ -35,8 +35,8 @@ class TrainConfig:
     num_nodes: int = 1
     strategy: str = "auto"
     precision: str = "32-true"
-    limit_train_batches: float = 1.0
-    limit_val_batches: float = 1.0
+    limit_train_batches: int | float = 1.0  # a batch count (int) or a fraction of the epoch (float)
+    limit_val_batches: int | float = 1.0
     log_every_n_steps: int = 10
 
 
@@ -113,16 +113,16 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config:
     for noise in (".*LeafSpec.*", ".*smaller than the logging interval.*", ".*does not have many workers.*"):
         warnings.filterwarnings("ignore", message=noise)
     L.seed_everything(config.seed, workers=True, verbose=False)
+    try:  # a bad accelerator, strategy or precision is an error before any data is read or folder written
+        trainer = build_trainer(out, config, extra_callbacks)
+    except (MisconfigurationException, ValueError, RuntimeError) as err:
+        raise TridentError(f"trainer: {str(err).splitlines()[0]}") from err
     datamodule = TrajectoryDataModule(
         data, variant=model.variant, batch_size=config.batch_size, num_workers=config.num_workers,
         config=loader_for(model, loader), cache_dir=cache_dir, need_raster=model.model == "tridentnet",
     )
     datamodule.prepare_data()  # build caches up front so errors surface before any process is launched
     module = TrajectoryModule.create(model, optim, augment)
-    try:
-        trainer = build_trainer(out, config, extra_callbacks)
-    except MisconfigurationException as err:
-        raise TridentError(f"trainer: {err}") from err
     out.mkdir(parents=True, exist_ok=True)
     # weights_only: Lightning reloads the file itself; never let it unpickle arbitrary objects
     trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resume else None, weights_only=True)
