@@ -34,3 +34,17 @@ def test_a_crashed_run_resumes_from_its_last_epoch(fixture_dataset: Path, shared
     assert summary["epochs"] == 3
     resumed = torch.load(tmp_path / "resumed" / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=True)
     assert resumed["global_step"] == 6
+
+
+def test_a_non_finite_loss_stops_training_before_the_weights_change() -> None:
+    from tridentnet import TridentError
+    from tridentnet.training.module import TrajectoryModule
+
+    module = TrajectoryModule.create(recipe_model("default"))
+    batch = {"semantic": torch.ones(2, 400, 400, dtype=torch.uint8), "plan": torch.zeros(2, 40, 3),
+             "target": torch.cumsum(torch.full((2, 10, 2), 3.0), 1)}
+    batch["plan"][1, 25, 0] = float("nan")  # one bad plan node
+    before = [p.detach().clone() for p in module.parameters()]
+    with pytest.raises(TridentError, match="non-finite loss"):
+        module.training_step(batch, 0)
+    assert all(torch.equal(a, b) for a, b in zip(before, module.parameters(), strict=True))
