@@ -78,6 +78,10 @@ def test_resume_refuses_another_models_checkpoint(trained: Path, fixture_dataset
     result = run_cli("train", "--data", str(fixture_dataset), "--out", str(tmp_path / "r"),
                      "--resume", str(trained / "checkpoints" / "best.ckpt"))
     assert result.returncode == 2 and "weights only" in result.stderr
+    result = run_cli("train", "--data", str(fixture_dataset), "--out", str(tmp_path / "r"), "--recipe", "reference",
+                     "--resume", str(trained / "checkpoints" / "last.ckpt"))
+    assert result.returncode == 2 and "differs from the run it resumes" in result.stderr
+    assert "model.cvae.bounds 'soft' -> 'hard'" in result.stderr and not (tmp_path / "r").exists()
 
 
 def test_evaluate_prints_table_and_writes_json(trained: Path, fixture_dataset: Path, shared_cache: Path,

@@ -140,9 +140,9 @@ def cmd_train(args: argparse.Namespace) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
-    from tridentnet.training.evaluate import evaluate, format_report, write_json
-
     import torch
+
+    from tridentnet.training.evaluate import evaluate, format_report, write_json
 
     if args.json:
         _new_file(Path(args.json), "--json")

@@ -15,6 +15,7 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger, Logger
 
 from tridentnet import TridentError
+from tridentnet.config import to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataModule
 from tridentnet.models import ModelConfig
@@ -94,6 +95,29 @@ def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | N
     )
 
 
+def _flatten(prefix: str, value: Any) -> dict[str, Any]:
+    if isinstance(value, dict):
+        out: dict[str, Any] = {}
+        for key, sub in value.items():
+            out.update(_flatten(f"{prefix}.{key}" if prefix else key, sub))
+        return out
+    return {prefix: list(value) if isinstance(value, tuple) else value}
+
+
+def _check_same_run(resume: Path, hparams: dict[str, Any], model: ModelConfig, optim: OptimConfig,
+                    augment: AugmentConfig) -> None:
+    """--resume continues the run it names: a command line whose model, loss, optimiser or augmentation
+    differs from the checkpoint's is refused, naming the first differences."""
+    saved = _flatten("", {"model": hparams.get("model", {}), "optim": hparams.get("optim", {}),
+                          "augment": hparams.get("augment", {})})
+    wanted = _flatten("", {"model": model.to_dict(), "optim": to_dict(optim), "augment": to_dict(augment)})
+    diff = [f"{k} {saved.get(k)!r} -> {wanted.get(k)!r}" for k in sorted(set(saved) | set(wanted))
+            if saved.get(k) != wanted.get(k)]
+    if diff:
+        raise TridentError(f"{resume}: this command line differs from the run it resumes ({'; '.join(diff[:3])}"
+                           f"{'; ...' if len(diff) > 3 else ''}); repeat the run's own options")
+
+
 def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config: TrainConfig,
           loader: LoaderConfig | None = None, cache_dir: Path | None = None, resume: Path | None = None,
           extra_callbacks: list[Any] | None = None, augment: AugmentConfig | None = None) -> dict[str, Any]:
@@ -109,6 +133,7 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config:
             raise TridentError(f"{resume}: holds a {resumed.name} model, not {model.name}")
         if "optimizer_states" not in raw:
             raise TridentError(f"{resume}: holds weights only; resume from RUN/checkpoints/last.ckpt")
+        _check_same_run(resume, raw["hyper_parameters"], model, optim, augment or AugmentConfig())
     logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
     for noise in (".*LeafSpec.*", ".*smaller than the logging interval.*", ".*does not have many workers.*"):
         warnings.filterwarnings("ignore", message=noise)
