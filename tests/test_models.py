@@ -142,3 +142,21 @@ def test_recipes_differ_only_where_documented() -> None:
     assert (default.cvae.bounds, default.graph.position_scale) == ("soft", 10.0)
     assert ref.recipe == "reference" and default.recipe == "default"
     assert count_parameters(build_model(ref)) == count_parameters(build_model(default)) == 11482193
+
+
+def test_offroad_penalty_is_the_depth_inside_sidewalk() -> None:
+    from tridentnet.models.offroad import offroad_field, offroad_penalty
+
+    size, r = 400, 0.2
+    semantic = torch.ones(1, size, size, dtype=torch.uint8)  # road ...
+    semantic[0, :, : size // 2] = 4  # ... with sidewalk on the left half (cols < 200: y > 0)
+    field = offroad_field(semantic, r)
+    means = torch.tensor([[[[10.0, 5.0]], [[10.0, -5.0]], [[10.0, 2.0]]]], requires_grad=True)  # (1, 3, 1, 2)
+    depth = torch.stack([offroad_penalty(means[:, k:k + 1], field, r) for k in range(3)], -1)[0]
+    # by hand: 5 m and 2 m into the sidewalk (to its edge at y = 0, give or take a pixel), 0 on the road
+    assert depth[0].item() == pytest.approx(5.0, abs=0.25) and depth[2].item() == pytest.approx(2.0, abs=0.25)
+    assert depth[1].item() == 0.0
+    (grad,) = torch.autograd.grad(offroad_penalty(means, field, r).sum(), means)
+    assert grad[0, 0, 0, 1] > 0 and grad[0, 1, 0].abs().sum() == 0  # pushes the sidewalk point back to the road
+    far = torch.tensor([[[[100.0, 100.0]]]])  # outside the crop: no cost, as in DAC
+    assert offroad_penalty(far, field, r).item() == 0.0

@@ -115,9 +115,10 @@ def cmd_train(args: argparse.Namespace) -> None:
     changed = [f"{name}={value}" for name, value in (
         ("no_mse", args.no_mse or None), ("no_ll_clamp", args.no_ll_clamp or None), ("mse_mode", args.mse_mode),
         ("bounds", args.bounds), ("position_scale", args.position_scale), ("schedule", args.schedule),
-        ("rotate_deg", args.rotate_deg)) if value is not None]
+        ("rotate_deg", args.rotate_deg), ("offroad", args.offroad)) if value is not None]
     loss = dataclasses.replace(model.loss, ll_clamp=None if args.no_ll_clamp else model.loss.ll_clamp,
-                               mse=not args.no_mse, mse_mode=args.mse_mode or model.loss.mse_mode)
+                               mse=not args.no_mse, mse_mode=args.mse_mode or model.loss.mse_mode,
+                               offroad_weight=model.loss.offroad_weight if args.offroad is None else args.offroad)
     cvae = dataclasses.replace(model.cvae, bounds=args.bounds or model.cvae.bounds)
     graph = dataclasses.replace(model.graph, position_scale=args.position_scale or model.graph.position_scale)
     recipe = "+".join([args.recipe, *changed])
@@ -354,6 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bounds", choices=("hard", "soft"), help="ablation: clamps or soft bounds (default: the recipe's)")
     p.add_argument("--position-scale", type=float, help="ablation: metres per plan-position unit (recipe's)")
     p.add_argument("--schedule", choices=("constant", "cosine"), help="ablation: learning-rate schedule (recipe's)")
+    p.add_argument("--offroad", type=float, help="ablation: weight of the off-road loss term (recipe's)")
     p.add_argument("--rotate-deg", type=float, help="ablation: augment by random turns of up to this many degrees")
     p.add_argument("--mse-mode", choices=("posterior", "closest"),
                    help="ablation: the mode the MSE term trains (default: the recipe's)")

@@ -96,6 +96,9 @@ class LossConfig:
     # which mode the MSE term trains: "posterior" (q's arg-max, the paper) or "closest" (the mode nearest the
     # truth, winner-takes-all: each mode specialises, the modes cannot collapse into one)
     mse_mode: Literal["posterior", "closest"] = "posterior"
+    # weight of the off-road term: the mean depth (metres) of all modes' waypoints inside sidewalk or
+    # vegetation cells of the sample's crop (0: off, the paper)
+    offroad_weight: float = 0.0
 
 
 @dataclass(frozen=True)

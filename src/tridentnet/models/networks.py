@@ -11,6 +11,7 @@ from tridentnet import TridentError
 from tridentnet.models.config import ModelConfig
 from tridentnet.models.cvae import Modes, TrajectoryCVAE, cvae_loss
 from tridentnet.models.encoders import ConvEncoder, GraphPlanEncoder
+from tridentnet.models.offroad import offroad_field, offroad_penalty
 from tridentnet.semantic import PALETTE
 
 
@@ -62,7 +63,13 @@ class TrajectoryGenerator(nn.Module):
         h_m = self.context(batch)
         modes = self.cvae.decode(h_m)
         posterior = self.cvae.posterior_logits(h_m, batch["target"])
-        return cvae_loss(modes, posterior, self.cvae.prior_logits(h_m), batch["target"], self.config.loss)
+        terms = cvae_loss(modes, posterior, self.cvae.prior_logits(h_m), batch["target"], self.config.loss)
+        weight = self.config.loss.offroad_weight
+        if weight > 0:
+            field = offroad_field(batch["semantic"], self.config.resolution)  # (B, 1, S, S)
+            terms["offroad"] = offroad_penalty(modes.means, field, self.config.resolution).mean()
+            terms["loss"] = terms["loss"] + weight * terms["offroad"]
+        return terms
 
     @torch.no_grad()
     def generate(self, batch: dict[str, torch.Tensor]) -> Generation:
