@@ -115,10 +115,14 @@ def cmd_train(args: argparse.Namespace) -> None:
     changed = [f"{name}={value}" for name, value in (
         ("no_mse", args.no_mse or None), ("no_ll_clamp", args.no_ll_clamp or None), ("mse_mode", args.mse_mode),
         ("bounds", args.bounds), ("position_scale", args.position_scale), ("schedule", args.schedule),
-        ("rotate_deg", args.rotate_deg), ("offroad", args.offroad)) if value is not None]
+        ("rotate_deg", args.rotate_deg), ("offroad", args.offroad), ("posterior_ce", args.posterior_ce),
+        ("kl_weight", args.kl_weight)) if value is not None]
     loss = dataclasses.replace(model.loss, ll_clamp=None if args.no_ll_clamp else model.loss.ll_clamp,
                                mse=not args.no_mse, mse_mode=args.mse_mode or model.loss.mse_mode,
-                               offroad_weight=model.loss.offroad_weight if args.offroad is None else args.offroad)
+                               offroad_weight=model.loss.offroad_weight if args.offroad is None else args.offroad,
+                               posterior_ce_weight=model.loss.posterior_ce_weight if args.posterior_ce is None
+                               else args.posterior_ce,
+                               kl_weight=model.loss.kl_weight if args.kl_weight is None else args.kl_weight)
     cvae = dataclasses.replace(model.cvae, bounds=args.bounds or model.cvae.bounds)
     graph = dataclasses.replace(model.graph, position_scale=args.position_scale or model.graph.position_scale)
     recipe = "+".join([args.recipe, *changed])
@@ -355,6 +359,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bounds", choices=("hard", "soft"), help="ablation: clamps or soft bounds (default: the recipe's)")
     p.add_argument("--position-scale", type=float, help="ablation: metres per plan-position unit (recipe's)")
     p.add_argument("--schedule", choices=("constant", "cosine"), help="ablation: learning-rate schedule (recipe's)")
+    p.add_argument("--posterior-ce", type=float, help="ablation: weight of the posterior's closest-mode term")
+    p.add_argument("--kl-weight", type=float, help="ablation: weight of KL(q || p) (recipe's)")
     p.add_argument("--offroad", type=float, help="ablation: weight of the off-road loss term (recipe's)")
     p.add_argument("--rotate-deg", type=float, help="ablation: augment by random turns of up to this many degrees")
     p.add_argument("--mse-mode", choices=("posterior", "closest"),

@@ -99,6 +99,10 @@ class LossConfig:
     # weight of the off-road term: the mean depth (metres) of all modes' waypoints inside sidewalk or
     # vegetation cells of the sample's crop (0: off, the paper)
     offroad_weight: float = 0.0
+    # weight of a cross-entropy that teaches the posterior q(z|m,y) which mode lies closest to the truth (the
+    # mixture's own answer to "which mode explains y"); breaks the symmetry that lets q collapse onto the prior
+    # (0: off, the paper)
+    posterior_ce_weight: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -123,15 +123,17 @@ def cvae_loss_terms(
         log_lik = log_lik.clamp(max=config.ll_clamp)
     kl = (log_q.exp() * (log_q - log_p)).sum(-1)  # (B,) KL(q || p)
     elbo = log_lik.mean(-1) - config.kl_weight * kl  # (B,)
-    if config.mse_mode == "closest":
-        best = (modes.means - target[:, None]).pow(2).sum(-1).mean(-1).argmin(-1)  # (B,)
-    else:
-        best = log_w.argmax(-1)  # (B,)
+    closest = (modes.means - target[:, None]).pow(2).sum(-1).mean(-1).argmin(-1)  # (B,)
+    best = closest if config.mse_mode == "closest" else log_w.argmax(-1)  # (B,)
     best_mean = modes.means[torch.arange(target.shape[0], device=target.device), best]  # (B, H, 2)
     squared = (best_mean - target).pow(2)  # (B, H, 2)
     mse = squared.mean((-2, -1)) if config.mse_reduction == "mean" else squared.sum(-1).mean(-1)  # (B,)
     loss = -elbo + mse if config.mse else -elbo
-    return {"loss": loss, "log_likelihood": log_lik.mean(-1), "kl": kl, "mse": mse}
+    terms = {"loss": loss, "log_likelihood": log_lik.mean(-1), "kl": kl, "mse": mse}
+    if config.posterior_ce_weight > 0:
+        terms["posterior_ce"] = F.cross_entropy(posterior_logits, closest, reduction="none")  # (B,)
+        terms["loss"] = loss + config.posterior_ce_weight * terms["posterior_ce"]
+    return terms
 
 
 def cvae_loss(
