@@ -12,9 +12,9 @@ from tridentnet.semantic import NON_COMPLIANT
 
 
 def offroad_field(semantic: torch.Tensor, resolution: float) -> torch.Tensor:
-    """(B, S, S) class ids -> (B, 1, S, S) metres from each violating cell to the nearest compliant one (OpenCV's 5x5-mask
-    approximation of the Euclidean distance, ~10x faster than the exact one and within 2 %)
-    (0 on road, markings, crosswalks and unknown cells)."""
+    """(B, S, S) class ids -> (B, 1, S, S) metres from each violating cell to the nearest compliant one (0 on road,
+    markings, crosswalks and unknown cells): OpenCV's 5x5-mask approximation of the Euclidean distance, ~10x
+    faster than the exact transform and within 2 % of it."""
     ids = semantic.detach().cpu().numpy()
     bad = np.isin(ids, [int(c) for c in NON_COMPLIANT]).astype(np.uint8)
     field = np.stack([cv2.distanceTransform(b, cv2.DIST_L2, 5) for b in bad])  # (B, S, S) px
