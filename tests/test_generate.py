@@ -194,3 +194,17 @@ def test_maneuver_labels_come_from_the_path_turning() -> None:
     assert [round(t) for t in single_turns(*s_bend)] == [30, -30]
     u_turn = path((3, 0), (16, 180))
     assert [round(t) for t in single_turns(*u_turn)] == [180]
+
+
+def test_an_unfinished_generation_is_refused_not_misread(nominal: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from tridentnet import TridentError
+    from tridentnet.data.meta import INCOMPLETE_MARK
+
+    assert not (nominal / INCOMPLETE_MARK).exists()  # a finished dataset carries no mark
+    killed = tmp_path / "killed"
+    shutil.copytree(nominal / "train", killed / "train")  # what a SIGKILL leaves: drives, no meta.json ...
+    (killed / INCOMPLETE_MARK).write_text("")  # ... and the generator's mark
+    with pytest.raises(TridentError, match="did not finish"):
+        open_split(killed, "train", LoaderConfig(), tmp_path / "cache")

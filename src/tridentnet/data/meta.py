@@ -27,6 +27,9 @@ class Conventions:
     raster_resolution: float = 0.5  # routed/ raster, m/px
 
 
+INCOMPLETE_MARK = ".generating"  # written first by the generator, removed when the dataset is complete
+
+
 @dataclass(frozen=True)
 class DatasetMeta:
     conventions: Conventions = field(default_factory=Conventions)
@@ -36,6 +39,9 @@ class DatasetMeta:
     @classmethod
     def load(cls, root: Path) -> DatasetMeta:
         path = Path(root) / META_FILE
+        if (Path(root) / INCOMPLETE_MARK).exists():
+            raise TridentError(f"{root}: its generation did not finish (killed?); delete the folder and generate "
+                               "it again")
         if not path.exists():
             return cls()
         try:

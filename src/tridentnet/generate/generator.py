@@ -23,7 +23,7 @@ from tqdm.auto import tqdm
 from tridentnet import TridentError, __version__
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.layout import find_segments
-from tridentnet.data.meta import Conventions
+from tridentnet.data.meta import INCOMPLETE_MARK, Conventions
 from tridentnet.data.scan import scan_segments
 from tridentnet.drive.config import DriveConfig
 from tridentnet.drive.simulator import simulate, tightest_radius_ahead
@@ -183,6 +183,7 @@ def generate(map_path: Path, out: Path, config: GeneratorConfig, workers: int = 
     split_rule = RegionSplit.for_map(road_map, config.samples["train"] / total, config.split_buffer_m)
     workers = workers or min(os.cpu_count() or 1, 8)
     out.mkdir(parents=True, exist_ok=True)
+    (out / INCOMPLETE_MARK).write_text("tridentnet generate is writing this dataset\n")
     staging = out / ".staging"
     counts: dict[str, dict[str, int]] = {}
     try:
@@ -208,6 +209,7 @@ def generate(map_path: Path, out: Path, config: GeneratorConfig, workers: int = 
     }
     (out / "NOTICE.md").write_text(f"# Licence\n\n{ODBL_NOTICE}\n")
     (out / "meta.json").write_text(json.dumps(meta, indent=2))
+    (out / INCOMPLETE_MARK).unlink()
     return meta
 
 
