@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 from torch import nn
 from torchmetrics import Metric
@@ -37,7 +39,8 @@ class _SumMetric(Metric):
         self.count = self.count + next(iter(values.values())).numel()
 
     def compute(self) -> dict[str, torch.Tensor]:
-        return {name: getattr(self, name) / self.count for name in self.names}
+        """Means over every sample seen (on all processes); ``count`` is that number of samples."""
+        return {**{name: getattr(self, name) / self.count for name in self.names}, "count": self.count}
 
 
 class DisplacementErrors(_SumMetric):
@@ -110,9 +113,16 @@ class TrajectoryMetrics(nn.Module):
             self.multimodal.update(means, covariances, probabilities, target)
 
     def compute(self) -> dict[str, float]:
-        out = {**self.displacement.compute(), **self.dac.compute()}
-        if self.multimodal.update_count:
-            out.update(self.multimodal.compute())
+        """Every metric, reduced across processes. Every process enters every reduction (whether it saw
+        samples or modes or not), so no rank waits on a collective another skips; the multimodal columns are
+        reported when any process saw modes."""
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*was called before the ``update`` method.*")
+            displacement, dac, multimodal = (m.compute() for m in (self.displacement, self.dac, self.multimodal))
+        out = {**displacement, **dac}
+        if multimodal.pop("count") > 0:
+            out.update(multimodal)
+        out.pop("count")
         return {k: float(v) for k, v in out.items()}
 
     def reset(self) -> None:
