@@ -29,6 +29,21 @@ DRIVABLE = (SemanticClass.ROAD, SemanticClass.LANE_MARKING, SemanticClass.CROSSW
 NON_COMPLIANT = (SemanticClass.SIDEWALK, SemanticClass.VEGETATION)
 
 
+FOREIGN_DISTANCE = 48.0  # RGB distance beyond which a colour is no palette colour (compression noise is less)
+
+
+def foreign_fraction(image: np.ndarray, channel_order: str = "RGB") -> float:
+    """Share of the pixels of a colour image (H, W, 3) farther than FOREIGN_DISTANCE from every palette colour."""
+    rgb = image[..., :3]
+    if channel_order.upper() == "BGR":
+        rgb = rgb[..., ::-1]
+    packed = (rgb[..., 0].astype(np.int32) << 16) | (rgb[..., 1].astype(np.int32) << 8) | rgb[..., 2]
+    colours, counts = np.unique(packed.ravel(), return_counts=True)
+    unique_rgb = np.stack([(colours >> 16) & 255, (colours >> 8) & 255, colours & 255], -1)
+    dist = np.sqrt(((unique_rgb[:, None, :] - PALETTE[None].astype(np.int32)) ** 2).sum(-1)).min(1)  # (U,)
+    return float(counts[dist > FOREIGN_DISTANCE].sum() / max(1, packed.size))
+
+
 def colors_to_ids(image: np.ndarray, channel_order: str = "RGB") -> np.ndarray:
     """Class ids (H, W) uint8 of a colour image (H, W, 3); each colour maps to the nearest palette colour."""
     if image.ndim != 3 or image.shape[-1] < 3:

@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from tridentnet import TridentError
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.layout import Segment, read_routed, read_semantic
 from tridentnet.data.meta import DatasetMeta
@@ -60,21 +59,15 @@ def _fill_images(task: tuple[str, str, str, list[int], list[str]]) -> int:
     array = np.load(array_path, mmap_mode="r+", allow_pickle=False)
     reader = read_semantic if kind == "semantic" else read_routed
     for row, path in zip(rows, paths, strict=True):
-        image = reader(Path(path), channel_order)
-        if image.shape != array.shape[1:]:
-            raise TridentError(f"{path}: image of shape {image.shape}, the split's first is {array.shape[1:]}")
-        array[row] = image
+        array[row] = reader(Path(path), channel_order, array.shape[-1])  # size checked against the conventions
     array.flush()
     return len(rows)
 
 
-def _image_shape(path: Path, kind: str, channel_order: str) -> tuple[int, ...]:
-    reader = read_semantic if kind == "semantic" else read_routed
-    return tuple(reader(path, channel_order).shape)
-
-
-def _write_images(out: Path, kind: str, paths: list[Path], channel_order: str, workers: int, label: str) -> None:
-    shape = (len(paths), *_image_shape(paths[0], kind, channel_order)) if paths else (0, 1, 1)
+def _write_images(out: Path, kind: str, paths: list[Path], channel_order: str, workers: int, label: str,
+                  size: int) -> None:
+    """Decode a split's PNGs into one (N, S, S) (semantic) or (N, 3, R, R) (routed) array of the conventions' size."""
+    shape = (len(paths), size, size) if kind == "semantic" else (len(paths), 3, size, size)
     array_path = out / f"{'semantic' if kind == 'semantic' else 'raster'}.npy"
     np.lib.format.open_memmap(array_path, mode="w+", dtype=np.uint8, shape=shape).flush()
     tasks = [
@@ -121,10 +114,10 @@ def build_cache(root: Path, split: str, segments: list[Segment], meta: DatasetMe
         seg_paths = [segments[s] for s in scan.segment]
         order = meta.conventions.channel_order
         _write_images(tmp, "semantic", [s.semantic_path(j) for s, j in zip(seg_paths, scan.sample, strict=True)],
-                      order, workers, f"{split}: semantic")
+                      order, workers, f"{split}: semantic", meta.conventions.crop_size)
         if scan.has_routed:
             _write_images(tmp, "routed", [s.routed_path(j) for s, j in zip(seg_paths, scan.sample, strict=True)],
-                          order, workers, f"{split}: routed")
+                          order, workers, f"{split}: routed", meta.conventions.raster_size)
         info = {
             "version": CACHE_VERSION,
             "source": str(Path(root).resolve()),

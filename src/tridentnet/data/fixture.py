@@ -9,6 +9,7 @@ from the road centre lines with coarse (OSM-like) node noise and a traffic signa
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -194,7 +195,8 @@ def write_fixture(root: str | Path, config: FixtureConfig | None = None,
     exercised; other conventions are recorded in meta.json. The same config gives the same files.
     """
     config = config or FixtureConfig()
-    conventions = conventions or Conventions()
+    conventions = dataclasses.replace(conventions or Conventions(), crop_size=config.crop_size,
+                                      raster_size=config.raster_size)  # the images' sizes are the config's
     root = Path(root)
     rng = np.random.default_rng(config.seed)
     jobs = []

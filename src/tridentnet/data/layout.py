@@ -11,7 +11,7 @@ import numpy as np
 from PIL import Image
 
 from tridentnet import TridentError
-from tridentnet.semantic import colors_to_ids
+from tridentnet.semantic import colors_to_ids, foreign_fraction
 
 GRAPHS, SEMANTIC, ROUTED = "graphs", "semantic", "routed"
 
@@ -84,29 +84,46 @@ def find_splits(root: Path) -> dict[str, list[Segment]]:
 def read_graph(path: Path) -> dict[str, Any]:
     try:
         data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise TridentError(f"{path}: not readable JSON ({err})") from err
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
+        raise TridentError(f"{path}: not readable JSON ({type(err).__name__}: {str(err)[:200]})") from err
     if not isinstance(data, dict) or "pose" not in data:
         raise TridentError(f"{path}: a sample needs at least a 'pose' key")
     return data
 
 
-def read_semantic(path: Path, channel_order: str) -> np.ndarray:
-    """Class-id crop (S, S) uint8 of a semantic PNG."""
-    return colors_to_ids(_read_rgb(path), channel_order)
+MAX_FOREIGN = 0.02  # a semantic crop may have this share of pixels in colours far from every class colour
 
 
-def read_routed(path: Path, channel_order: str) -> np.ndarray:
+def read_semantic(path: Path, channel_order: str, size: int | None = None) -> np.ndarray:
+    """Class-id crop (S, S) uint8 of a semantic PNG; refused when it is not S x S, greyscale, or not in the
+    class palette."""
+    rgb = _read_rgb(path, size)
+    foreign = foreign_fraction(rgb, channel_order)
+    if foreign > MAX_FOREIGN:
+        raise TridentError(f"{path}: {100 * foreign:.0f} % of its pixels are no class colour (docs: semantic "
+                           "classes); not a semantic crop, or stored with another palette or channel order")
+    return colors_to_ids(rgb, channel_order)
+
+
+def read_routed(path: Path, channel_order: str, size: int | None = None) -> np.ndarray:
     """Rasterized plan (3, R, R) uint8, RGB."""
-    rgb = _read_rgb(path)
+    rgb = _read_rgb(path, size)
     if channel_order.upper() == "BGR":
         rgb = rgb[..., ::-1]
     return np.ascontiguousarray(rgb.transpose(2, 0, 1))
 
 
-def _read_rgb(path: Path) -> np.ndarray:
+def _read_rgb(path: Path, size: int | None = None) -> np.ndarray:
+    """An RGB image (H, W, 3); its size (when given) and colour mode are checked before it is decoded."""
     try:
         with Image.open(path) as image:
+            if size is not None and image.size != (size, size):
+                raise TridentError(f"{path}: {image.size[0]}x{image.size[1]} image; the dataset's conventions say "
+                                   f"{size}x{size}")
+            if image.mode in ("1", "L", "LA", "I", "I;16", "F"):
+                raise TridentError(f"{path}: a greyscale image (mode {image.mode}); crops are colour images")
             return np.asarray(image.convert("RGB"))
-    except (OSError, ValueError) as err:
-        raise TridentError(f"{path}: not a readable image ({err})") from err
+    except Image.DecompressionBombError as err:
+        raise TridentError(f"{path}: refused: an image too large to be a crop ({err})") from err
+    except (OSError, ValueError, SyntaxError) as err:
+        raise TridentError(f"{path}: not a readable image ({type(err).__name__}: {err})") from err

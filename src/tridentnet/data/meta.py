@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -25,6 +26,23 @@ class Conventions:
     channel_order: Literal["RGB", "BGR"] = "BGR"  # of semantic/ and routed/ PNGs
     resolution: float = 0.2  # semantic crop, m/px
     raster_resolution: float = 0.5  # routed/ raster, m/px
+    crop_size: int = 400  # semantic/ PNGs are crop_size x crop_size
+    raster_size: int = 200  # routed/ PNGs are raster_size x raster_size
+
+    def __post_init__(self) -> None:
+        for name in ("heading_offset_deg", "resolution", "raster_resolution"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                raise TridentError(f"conventions.{name}: expected a number, got {value!r}")
+        for name in ("resolution", "raster_resolution"):
+            if getattr(self, name) <= 0:
+                raise TridentError(f"conventions.{name}: expected metres per pixel > 0, got {getattr(self, name)!r}")
+        for name in ("crop_size", "raster_size"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 2:
+                raise TridentError(f"conventions.{name}: expected a whole number of pixels >= 2, got {value!r}")
+        if self.node_frame not in ("negated", "ego") or self.channel_order not in ("RGB", "BGR"):
+            raise TridentError("conventions: node_frame must be negated|ego and channel_order RGB|BGR")
 
 
 INCOMPLETE_MARK = ".generating"  # written first by the generator, removed when the dataset is complete
@@ -50,9 +68,10 @@ class DatasetMeta:
             raise TridentError(f"{path}: not readable JSON ({err})") from err
         if not isinstance(data, dict):
             raise TridentError(f"{path}: expected a JSON object")
-        conventions = from_dict(Conventions, data.get("conventions", {}))
-        if conventions.node_frame not in ("negated", "ego") or conventions.channel_order not in ("RGB", "BGR"):
-            raise TridentError(f"{path}: node_frame must be negated|ego and channel_order RGB|BGR")
+        try:
+            conventions = from_dict(Conventions, data.get("conventions", {}))
+        except TridentError as err:
+            raise TridentError(f"{path}: {err}") from err
         rest = {k: v for k, v in data.items() if k != "conventions"}
         return cls(conventions=conventions, provenance=rest, has_meta_file=True)
 

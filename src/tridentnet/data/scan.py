@@ -54,7 +54,7 @@ def scan_segments(segments: list[Segment], conventions: Conventions, config: Loa
         scan.segments.append(segment.name)
         try:
             _scan_segment(scan, seg_id, segment, offset, conventions, config)
-        except (KeyError, TypeError, ValueError, IndexError) as err:
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError) as err:
             raise TridentError(f"{segment.path}: malformed sample ({type(err).__name__}: {err})") from err
     return scan
 
@@ -65,9 +65,12 @@ def _scan_segment(scan: SplitScan, seg_id: int, segment: Segment, offset: float,
         return
     graphs = [read_graph(segment.graph_path(j)) for j in segment.indices]  # drive order
     poses = np.array([g["pose"][:7] for g in graphs], dtype=np.float64)  # (n, 7)
-    if poses.shape[1] != 7:
+    if poses.ndim != 2 or poses.shape[1] != 7:
         raise ValueError("pose must be [x, y, z, qx, qy, qz, qw]")
-    speed = np.array([float(g.get("speed", math.inf)) for g in graphs])
+    speed = np.array([float(g.get("speed", math.inf)) for g in graphs])  # no speed: moving
+    for i, g in enumerate(graphs):  # one NaN would poison the targets of every sample near it
+        if not np.isfinite(poses[i]).all() or ("speed" in g and not math.isfinite(speed[i])):
+            raise TridentError(f"{segment.graph_path(segment.indices[i])}: non-finite pose or speed")
     image_yaw = yaw_from_quaternion(poses[:, 3:7]) - offset
     targets, ok, history = segment_targets(
         poses[:, :2], image_yaw, config.horizon, config.spacing, config.densify
@@ -79,6 +82,11 @@ def _scan_segment(scan: SplitScan, seg_id: int, segment: Segment, offset: float,
     scan.skipped_short += int((~slow & ~ok & ~context).sum())
     for i in np.flatnonzero(~slow & ok & ~context):
         xy, flags = plan_from_graph(graphs[i], config.traversed, config.planned, conventions.node_frame)
+        if not np.isfinite(xy).all():
+            raise TridentError(f"{segment.graph_path(segment.indices[i])}: a plan node with a non-finite position")
+        if not flags.any():  # a plan-conditioned model cannot use a sample without a plan
+            raise TridentError(f"{segment.graph_path(segment.indices[i])}: no plan: none of its traversed_path / "
+                               "planned_path ids is in road_network.nodes")
         scan.segment.append(seg_id)
         scan.sample.append(segment.indices[i])
         scan.target.append(targets[i])

@@ -203,7 +203,9 @@ def generate(map_path: Path, out: Path, config: GeneratorConfig, workers: int = 
                       "seed": config.seed, "map": {"file": Path(map_path).name, "sha256": road_map.sha256},
                       "config": asdict(config)},
         "conventions": asdict(dataclasses.replace(GENERATED_CONVENTIONS, resolution=config.world.resolution,
-                                                  raster_resolution=config.sample.raster_resolution)),
+                                                  raster_resolution=config.sample.raster_resolution,
+                                                  crop_size=config.sample.crop_size,
+                                                  raster_size=config.sample.raster_size)),
         "split": split_rule.describe(),
         "counts": counts,
     }
