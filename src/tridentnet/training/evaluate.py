@@ -162,7 +162,7 @@ def aggregate(reports: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, fl
         out[name] = {}
         for key in keys:
             values = np.array([row[key] for row in rows], dtype=float)
-            spread = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+            spread = float(values.std(ddof=1)) if len(values) > 1 else math.nan  # no spread from one run
             out[name][key] = {"mean": float(values.mean()), "std": spread, "runs": len(values)}
     return out
 
@@ -171,8 +171,9 @@ def format_aggregate(summary: dict[str, dict[str, dict[str, float]]], columns: t
     width = max(len(name) for name in summary) + 2
     lines = ["Method".ljust(width) + "".join(c.upper().rjust(18) for c in columns)]
     for name, values in summary.items():
-        cells = "".join((f"{values[c]['mean']:.3f} ± {values[c]['std']:.3f}" if c in values else "-").rjust(18)
-                        for c in columns)
+        cells = "".join((f"{values[c]['mean']:.3f} ± {values[c]['std']:.3f}" if c in values
+                         and math.isfinite(values[c]["std"]) else f"{values[c]['mean']:.3f}" if c in values
+                         else "-").rjust(18) for c in columns)
         lines.append(name.ljust(width) + cells)
     runs = max(v["runs"] for row in summary.values() for v in row.values())
     lines.append(f"(mean ± standard deviation over {runs} runs)")
