@@ -153,7 +153,7 @@ def write_json(path: Path, payload: dict[str, Any]) -> None:
     tmp.replace(path)
 
 
-def aggregate(reports: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
+def aggregate(reports: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
     """Mean and sample standard deviation over runs (seeds) of every scalar metric, per method."""
     out: dict[str, dict[str, dict[str, float]]] = {}
     for name in reports[0]["results"]:
@@ -162,17 +162,17 @@ def aggregate(reports: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, fl
         out[name] = {}
         for key in keys:
             values = np.array([row[key] for row in rows], dtype=float)
-            spread = float(values.std(ddof=1)) if len(values) > 1 else math.nan  # no spread from one run
+            spread = float(values.std(ddof=1)) if len(values) > 1 else None  # no spread from one run
             out[name][key] = {"mean": float(values.mean()), "std": spread, "runs": len(values)}
     return out
 
 
-def format_aggregate(summary: dict[str, dict[str, dict[str, float]]], columns: tuple[str, ...]) -> str:
+def format_aggregate(summary: dict[str, dict[str, dict[str, Any]]], columns: tuple[str, ...]) -> str:
     width = max(len(name) for name in summary) + 2
     lines = ["Method".ljust(width) + "".join(c.upper().rjust(18) for c in columns)]
     for name, values in summary.items():
         cells = "".join((f"{values[c]['mean']:.3f} ± {values[c]['std']:.3f}" if c in values
-                         and math.isfinite(values[c]["std"]) else f"{values[c]['mean']:.3f}" if c in values
+                         and values[c]["std"] is not None else f"{values[c]['mean']:.3f}" if c in values
                          else "-").rjust(18) for c in columns)
         lines.append(name.ljust(width) + cells)
     runs = max(v["runs"] for row in summary.values() for v in row.values())
