@@ -25,7 +25,41 @@ def row(name: str, values: dict, modes: dict | None = None) -> str:
     return f"| {name} | " + " | ".join(cells) + " |"
 
 
+def criteria(report: dict) -> None:
+    """The acceptance checks of the learning issue for one report, as markdown rows."""
+    res = report["results"]
+    model, plan, truth = next(iter(res.values())), res["follow the plan"], res["ground truth"]
+    modes = report["modes"]
+
+    def outside(key: str) -> bool:
+        (lo, hi), (plo, phi) = model["ci95"][key], plan["ci95"][key]
+        return lo > phi if key == "dac_full" else hi < plo
+
+    rows = [(f"beats follow the plan on {k.upper()} outside the intervals", f"{model[k]:.3f} vs {plan[k]:.3f}",
+             outside(k)) for k in ("ade_full", "fde", "mde", "dac_full")]
+    rows += [
+        ("DAC_FULL >= 0.90", f"{model['dac_full']:.3f}", model["dac_full"] >= 0.90),
+        ("DAC_FULL within 0.07 of the ground truth's", f"{model['dac_full']:.3f} vs {truth['dac_full']:.3f}",
+         truth["dac_full"] - model["dac_full"] <= 0.07),
+        ("minADE_12 <= 0.6 x ADE_FULL", f"{model['min_ade_12']:.3f} vs {0.6 * model['ade_full']:.3f}",
+         model["min_ade_12"] <= 0.6 * model["ade_full"]),
+        ("the prior's entropy varies across samples", f"{modes['entropy_std']:.3f} nats std "
+         f"({modes['entropy_min']:.2f}-{modes['entropy_max']:.2f})", modes["entropy_std"] > 0.01),
+        ("more than one mode is the arg-max somewhere", f"{modes['argmax_distinct']} modes "
+         f"({max(modes['argmax_counts'])} of {sum(modes['argmax_counts'])} samples on one)",
+         modes["argmax_distinct"] > 1),
+        ("wrong-side rate on turns < 5 %", f"{100 * model['wrong_side']:.1f} %", model["wrong_side"] < 0.05),
+    ]
+    print("| criterion | measured | met |")
+    print("|---|---|---|")
+    for name, value, ok in rows:
+        print(f"| {name} | {value} | {'yes' if ok else '**no**'} |")
+
+
 def main() -> None:
+    if sys.argv[1:2] == ["--criteria"]:
+        criteria(json.load(open(sys.argv[2])))
+        return
     reports = [(a.split("=", 1)[0], json.load(open(a.split("=", 1)[1]))) for a in sys.argv[1:]]
     print("| run | ADE_FULL [95 %] | FDE [95 %] | MDE | DAC_FULL [95 %] | minADE_12 | wrong side | prior entropy | "
           "modes used | mode spread (m) |")
