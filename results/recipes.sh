@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The recipe comparison and ablation of results/README.md: the README main job's data (4,000 Helsinki samples,
 # a sample every 8 frames), TridentNetV2-STPF, 10 epochs, seed 0, each run evaluated on the test split.
-#   bash results/recipes.sh [OUT]        (about 6 minutes a run on 2 CPU cores)
+#   bash results/recipes.sh [OUT]        (about 6 minutes a run on 2 CPU cores, 11 runs)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-runs/recipes}
@@ -14,5 +14,13 @@ run() {  # name, then train arguments
   $T evaluate --checkpoint "$OUT/$name/checkpoints/best.ckpt" --data $DATA --cache-dir data/cache --json "$OUT/$name/eval.json"
 }
 run default --recipe default
-run default-closest --recipe default --mse-mode closest
 run reference --recipe reference
+run default-hard --recipe default --bounds hard
+run default-scale1 --recipe default --position-scale 1
+run default-constant --recipe default --schedule constant
+run default-closest --recipe default --mse-mode closest
+run default-closest-ce1 --recipe default --mse-mode closest --posterior-ce 1
+run default-ce1 --recipe default --posterior-ce 1
+run default-rot10 --recipe default --rotate-deg 10
+run default-offroad1 --recipe default --offroad 1
+run default-offroad10 --recipe default --offroad 10
