@@ -174,8 +174,8 @@ def read_map(path: str | Path) -> RoadMap:
                 reader.node(obj)
             elif obj.is_way():
                 reader.way(obj)
-    except RuntimeError as err:
-        raise TridentError(f"{path}: not a readable OSM file ({err})") from err
+    except (RuntimeError, ValueError, osmium.InvalidLocationError) as err:  # libosmium's parse errors
+        raise TridentError(f"{path}: not a readable OSM file ({type(err).__name__}: {str(err)[:200]})") from err
     if not reader.ways:
         raise TridentError(f"{path}: no drivable roads in this map")
     return _build(path, reader)

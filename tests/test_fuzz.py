@@ -1,0 +1,159 @@
+"""Fuzzing: property-based tests (hypothesis) of the sample reader and the pixel transform, and a mutation
+run over a valid sample JSON, a valid crop PNG and a valid OSM map (XML and PBF): every input loads or fails
+with a TridentError, nothing else. CI runs a small number of mutants; TRIDENTNET_FUZZ_N=3000 the full run."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import shutil
+from pathlib import Path
+
+import numpy as np
+import osmium
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tridentnet import TridentError
+from tridentnet.data.config import LoaderConfig
+from tridentnet.data.layout import find_segments, read_semantic
+from tridentnet.data.meta import Conventions
+from tridentnet.data.scan import scan_segments
+from tridentnet.frames import ego_to_pixel, inside_crop
+from tridentnet.osm.ingest import read_map
+
+MUTANTS = int(os.environ.get("TRIDENTNET_FUZZ_N", "100"))
+SMALL_OSM = Path(__file__).parent / "fixtures" / "small.osm"
+
+
+def mutate(data: bytes, rng: random.Random) -> bytes:
+    """One random corruption: flipped bytes, a cut, an inserted or a deleted run, or a duplicated block."""
+    b = bytearray(data)
+    kind = rng.randrange(5)
+    if kind == 0:
+        for _ in range(rng.randint(1, 8)):
+            b[rng.randrange(len(b))] = rng.randrange(256)
+    elif kind == 1:
+        b = b[: rng.randrange(len(b))]
+    elif kind == 2:
+        at = rng.randrange(len(b))
+        b[at:at] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 16)))
+    elif kind == 3:
+        at = rng.randrange(len(b))
+        del b[at : at + rng.randint(1, 64)]
+    else:
+        at, n = rng.randrange(len(b)), rng.randint(1, 256)
+        b[at:at] = b[at : at + n]
+    return bytes(b)
+
+
+@pytest.fixture()
+def one_segment(fixture_dataset: Path, tmp_path: Path) -> Path:
+    source = sorted((fixture_dataset / "train").iterdir())[0]
+    shutil.copytree(source, tmp_path / "test" / source.name)
+    return tmp_path / "test" / source.name
+
+
+def _scan(segment: Path) -> None:
+    scan_segments(find_segments(segment.parent, [segment.name]), Conventions(), LoaderConfig())
+
+
+def test_mutated_sample_json_loads_or_fails_clearly(one_segment: Path) -> None:
+    path = sorted((one_segment / "graphs").glob("*.json"), key=lambda p: int(p.stem))[2]
+    valid = path.read_bytes()
+    rng = random.Random(0)
+    outcomes = {"loaded": 0, "refused": 0}
+    for _ in range(MUTANTS):
+        path.write_bytes(mutate(valid, rng))
+        try:
+            _scan(one_segment)
+            outcomes["loaded"] += 1
+        except TridentError:
+            outcomes["refused"] += 1
+    assert outcomes["refused"] > 0 and sum(outcomes.values()) == MUTANTS
+
+
+def test_mutated_crop_png_loads_or_fails_clearly(one_segment: Path, tmp_path: Path) -> None:
+    valid = sorted((one_segment / "semantic").glob("*.png"))[0].read_bytes()
+    rng = random.Random(1)
+    target = tmp_path / "mutant.png"
+    refused = 0
+    for _ in range(MUTANTS):
+        target.write_bytes(mutate(valid, rng))
+        try:
+            ids = read_semantic(target, "BGR", 400)
+            assert ids.shape == (400, 400) and ids.max() <= 5
+        except TridentError:
+            refused += 1
+    assert refused > 0
+
+
+def _small_pbf(tmp_path: Path) -> Path:
+    pbf = tmp_path / "small.osm.pbf"
+    with osmium.SimpleWriter(str(pbf)) as writer:
+        for obj in osmium.FileProcessor(str(SMALL_OSM)):
+            writer.add(obj)
+    return pbf
+
+
+@pytest.mark.parametrize("kind", ["osm", "pbf"])
+def test_mutated_osm_loads_or_fails_clearly(kind: str, tmp_path: Path) -> None:
+    valid = (SMALL_OSM if kind == "osm" else _small_pbf(tmp_path)).read_bytes()
+    rng = random.Random(2)
+    target = tmp_path / f"mutant.osm{'.pbf' if kind == 'pbf' else ''}"
+    refused = 0
+    for _ in range(MUTANTS):
+        target.write_bytes(mutate(valid, rng))
+        try:
+            read_map(target)
+        except TridentError:
+            refused += 1
+    assert refused > 0
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+anything = st.recursive(st.none() | st.booleans() | st.floats() | st.integers() | st.text(max_size=5),
+                        lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=4), kids,
+                                                                                  max_size=4), max_leaves=12)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(field=st.sampled_from(["pose", "speed", "road_network", "traversed_path", "planned_path", "stops",
+                              "signals", "crossings"]), value=anything)
+def test_any_value_in_any_field_loads_or_fails_clearly(one_segment: Path, field: str, value: object) -> None:
+    path = sorted((one_segment / "graphs").glob("*.json"), key=lambda p: int(p.stem))[2]
+    original = path.read_text()  # the fixture lives across examples; each example restores the file
+    graph = json.loads(original)
+    graph[field] = value
+    path.write_text(json.dumps(graph))
+    try:
+        _scan(one_segment)
+    except TridentError:
+        pass
+    finally:
+        path.write_text(original)
+
+
+@settings(max_examples=300, deadline=None)
+@given(x=finite, y=finite, size=st.sampled_from([2, 3, 200, 400, 401]),
+       resolution=st.sampled_from([0.05, 0.2, 0.5, 1.0]))
+def test_pixel_transform_properties(x: float, y: float, size: int, resolution: float) -> None:
+    """From the definition: the crop spans +-S r / 2 metres around the ego; forward is up, left is left."""
+    row, col = ego_to_pixel(np.array([x, y]), size, resolution)
+    half = size * resolution / 2
+    inside = bool(inside_crop(row, col, size))
+    clearly_in = abs(x) < half - 1e-6 * max(1.0, half) and abs(y) < half - 1e-6 * max(1.0, half)
+    clearly_out = abs(x) > half * (1 + 1e-9) + 1e-9 or abs(y) > half * (1 + 1e-9) + 1e-9
+    if clearly_in:
+        assert inside
+        # the pixel's centre is within half a pixel of the point, on both axes
+        centre_x, centre_y = (size / 2 - row - 0.5) * resolution, (size / 2 - col - 0.5) * resolution
+        assert abs(centre_x - x) <= resolution / 2 + 1e-9 * half and abs(centre_y - y) <= resolution / 2 + 1e-9 * half
+    if clearly_out:
+        assert not inside
+    if math.isfinite(x + resolution):  # a step forward never moves down the image
+        row2, _ = ego_to_pixel(np.array([x + resolution, y]), size, resolution)
+        assert row2 <= row
