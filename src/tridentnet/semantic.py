@@ -32,30 +32,25 @@ NON_COMPLIANT = (SemanticClass.SIDEWALK, SemanticClass.VEGETATION)
 FOREIGN_DISTANCE = 48.0  # RGB distance beyond which a colour is no palette colour (compression noise is less)
 
 
-def foreign_fraction(image: np.ndarray, channel_order: str = "RGB") -> float:
-    """Share of the pixels of a colour image (H, W, 3) farther than FOREIGN_DISTANCE from every palette colour."""
-    rgb = image[..., :3]
-    if channel_order.upper() == "BGR":
-        rgb = rgb[..., ::-1]
-    packed = (rgb[..., 0].astype(np.int32) << 16) | (rgb[..., 1].astype(np.int32) << 8) | rgb[..., 2]
-    colours, counts = np.unique(packed.ravel(), return_counts=True)
-    unique_rgb = np.stack([(colours >> 16) & 255, (colours >> 8) & 255, colours & 255], -1)
-    dist = np.sqrt(((unique_rgb[:, None, :] - PALETTE[None].astype(np.int32)) ** 2).sum(-1)).min(1)  # (U,)
-    return float(counts[dist > FOREIGN_DISTANCE].sum() / max(1, packed.size))
-
-
-def colors_to_ids(image: np.ndarray, channel_order: str = "RGB") -> np.ndarray:
-    """Class ids (H, W) uint8 of a colour image (H, W, 3); each colour maps to the nearest palette colour."""
+def classify_colours(image: np.ndarray, channel_order: str = "RGB") -> tuple[np.ndarray, float]:
+    """Class ids (H, W) uint8 of a colour image (H, W, 3), each colour mapped to the nearest palette colour, and
+    the share of pixels farther than FOREIGN_DISTANCE from every palette colour (one pass over the colours)."""
     if image.ndim != 3 or image.shape[-1] < 3:
         raise ValueError(f"expected an (H, W, 3) colour image, got shape {image.shape}")
     rgb = image[..., :3]
     if channel_order.upper() == "BGR":
         rgb = rgb[..., ::-1]
     packed = (rgb[..., 0].astype(np.int32) << 16) | (rgb[..., 1].astype(np.int32) << 8) | rgb[..., 2]
-    colours, inverse = np.unique(packed.ravel(), return_inverse=True)
+    colours, inverse, counts = np.unique(packed.ravel(), return_inverse=True, return_counts=True)
     unique_rgb = np.stack([(colours >> 16) & 255, (colours >> 8) & 255, colours & 255], -1)
-    dist = ((unique_rgb[:, None, :] - PALETTE[None].astype(np.int32)) ** 2).sum(-1)  # (U, C)
-    return dist.argmin(1).astype(np.uint8)[inverse].reshape(packed.shape)
+    dist = ((unique_rgb[:, None, :] - PALETTE[None].astype(np.int32)) ** 2).sum(-1)  # (U, C) squared
+    foreign = counts[dist.min(1) > FOREIGN_DISTANCE**2].sum() / max(1, packed.size)
+    return dist.argmin(1).astype(np.uint8)[inverse].reshape(packed.shape), float(foreign)
+
+
+def colors_to_ids(image: np.ndarray, channel_order: str = "RGB") -> np.ndarray:
+    """Class ids (H, W) uint8 of a colour image (H, W, 3); each colour maps to the nearest palette colour."""
+    return classify_colours(image, channel_order)[0]
 
 
 def ids_to_colors(ids: np.ndarray, channel_order: str = "RGB") -> np.ndarray:

@@ -11,7 +11,7 @@ import numpy as np
 from PIL import Image
 
 from tridentnet import TridentError
-from tridentnet.semantic import colors_to_ids, foreign_fraction
+from tridentnet.semantic import classify_colours
 
 GRAPHS, SEMANTIC, ROUTED = "graphs", "semantic", "routed"
 
@@ -97,12 +97,11 @@ MAX_FOREIGN = 0.02  # a semantic crop may have this share of pixels in colours f
 def read_semantic(path: Path, channel_order: str, size: int | None = None) -> np.ndarray:
     """Class-id crop (S, S) uint8 of a semantic PNG; refused when it is not S x S, greyscale, or not in the
     class palette."""
-    rgb = _read_rgb(path, size)
-    foreign = foreign_fraction(rgb, channel_order)
+    ids, foreign = classify_colours(_read_rgb(path, size), channel_order)
     if foreign > MAX_FOREIGN:
         raise TridentError(f"{path}: {100 * foreign:.0f} % of its pixels are no class colour (docs: semantic "
                            "classes); not a semantic crop, or stored with another palette or channel order")
-    return colors_to_ids(rgb, channel_order)
+    return ids
 
 
 def read_routed(path: Path, channel_order: str, size: int | None = None) -> np.ndarray:
