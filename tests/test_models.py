@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -160,3 +161,18 @@ def test_offroad_penalty_is_the_depth_inside_sidewalk() -> None:
     assert grad[0, 0, 0, 1] > 0 and grad[0, 1, 0].abs().sum() == 0  # pushes the sidewalk point back to the road
     far = torch.tensor([[[[100.0, 100.0]]]])  # outside the crop: no cost, as in DAC
     assert offroad_penalty(far, field, r).item() == 0.0
+
+
+def test_block_table_preprocessing_equals_colours_area_resize_and_normalisation() -> None:
+    """The 2 x 2 lookup table against the three steps written out in NumPy from their definitions."""
+    from tridentnet.models.networks import SemanticEncoder
+    from tridentnet.semantic import PALETTE
+
+    encoder = SemanticEncoder(ModelConfig())
+    assert encoder.blocks.shape == (6 ** 4, 3)
+    ids = np.random.default_rng(0).integers(0, 6, (2, 400, 400)).astype(np.uint8)
+    rgb = PALETTE[ids].astype(np.float64) / 255.0  # (B, 400, 400, 3)
+    area = rgb.reshape(2, 200, 2, 200, 2, 3).mean((2, 4))  # (B, 200, 200, 3)
+    want = ((area - 0.5) - np.array([0.485, 0.456, 0.406])) / np.array([0.229, 0.224, 0.225])
+    got = encoder.preprocess(torch.from_numpy(ids)).permute(0, 2, 3, 1).numpy()
+    np.testing.assert_allclose(got, want, atol=1e-5)

@@ -99,3 +99,27 @@ def test_town_has_known_answers(tmp_path: Path) -> None:
     degrees = [d for _, d in road_map.graph.to_undirected().degree()]
     assert 3 in degrees and 4 in degrees and 1 in degrees  # three-, four-way junctions and dead ends
     assert max(w.lanes for w in road_map.ways) == 4
+
+
+def test_turning_places_are_long_dead_ends_away_from_the_edge(tmp_path: Path) -> None:
+    """Hand-made map: a 200 m east-west road turning north at its east end, a 12 m driveway and a 40 m
+    cul-de-sac off it. Only the cul-de-sac's end is a turning place: the driveway is too short, the road's two
+    ends lie on the map's edge."""
+    lat0, lon0, m_per_deg = 60.17, 24.94, 111_320.0
+
+    def node(i: int, x: float, y: float) -> str:
+        lon = lon0 + x / (m_per_deg * np.cos(np.radians(lat0)))
+        return f'<node id="{i}" lat="{lat0 + y / m_per_deg:.8f}" lon="{lon:.8f}"/>'
+
+    nodes = [node(1, 0, 0), node(2, 60, 0), node(3, 140, 0), node(4, 200, 0), node(5, 60, -12),
+             node(6, 140, 20), node(7, 140, 40), node(8, 200, 100)]
+    ways = ['<way id="10"><nd ref="1"/><nd ref="2"/><nd ref="3"/><nd ref="4"/><nd ref="8"/>'
+            '<tag k="highway" v="residential"/></way>',
+            '<way id="11"><nd ref="2"/><nd ref="5"/><tag k="highway" v="service"/></way>',
+            '<way id="12"><nd ref="3"/><nd ref="6"/><nd ref="7"/><tag k="highway" v="residential"/></way>']
+    path = tmp_path / "cul-de-sac.osm"
+    path.write_text(f'<osm version="0.6">{"".join(nodes)}{"".join(ways)}</osm>')
+    road_map = read_map(path)
+    assert road_map.stub_length(5) == pytest.approx(12.0, abs=0.1)
+    assert road_map.stub_length(7) == pytest.approx(40.0, abs=0.1)  # through the bend at node 6
+    assert road_map.turning_places(edge_margin_m=10.0) == [7]

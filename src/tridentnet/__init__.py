@@ -1,5 +1,6 @@
 """TridentNetV2: ego trajectory generation from a coarse OpenStreetMap plan and a local semantic map.
 
+The Python API is ``tridentnet.load``, ``tridentnet.read_sample`` and ``Model.predict`` (``tridentnet.api``).
 The package follows the data flow: ``frames``/``semantic`` (conventions) -> ``data`` (datasets in the
 authors' layout, targets, cache) -> ``models`` (TridentNetV2, TridentNet) -> ``metrics`` -> ``training``
 (Lightning) -> ``cli``.
@@ -10,3 +11,16 @@ __version__ = "0.1.0"
 
 class TridentError(Exception):
     """An error a user can cause (bad path, wrong layout, wrong checkpoint); the CLI prints it as one line."""
+
+
+_API = ("load", "read_sample", "Model", "Sample", "Prediction")
+
+
+def __getattr__(name: str):  # type: ignore[no-untyped-def]
+    """``tridentnet.load`` / ``read_sample`` / ``Model`` ... (tridentnet.api), imported on first use so that
+    ``import tridentnet`` stays light."""
+    if name in _API:
+        from tridentnet import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'tridentnet' has no attribute {name!r}")

@@ -277,6 +277,60 @@ def cmd_town(args: argparse.Namespace) -> None:
     print(f"wrote {out}: " + ", ".join(f"{v} {k}" for k, v in summary.items()))
 
 
+def cmd_predict(args: argparse.Namespace) -> None:
+    import numpy as np
+
+    import tridentnet
+
+    model = tridentnet.load(args.checkpoint)
+    try:
+        sample = tridentnet.read_sample(args.sample)
+        pred = model.predict(sample)
+    except ValueError as err:
+        raise TridentError(str(err)) from err
+    assert isinstance(pred, tridentnet.Prediction)
+    result = {"sample": str(args.sample), "model": model.config.name, "recipe": model.config.recipe,
+              "best_mode": pred.best, "probabilities": np.round(pred.probabilities, 5).tolist(),
+              "trajectory": np.round(pred.trajectory, 3).tolist(), "modes": np.round(pred.modes, 3).tolist()}
+    if args.json:
+        out = Path(args.json)
+        _new_file(out, "--json")
+        out.write_text(json.dumps(result, indent=1))
+    print(f"{model.config.name} ({model.config.recipe}) on {args.sample}: mode {pred.best} "
+          f"(p = {pred.probabilities[pred.best]:.3f}), ego frame x forward, y left, metres")
+    for i, (x, y) in enumerate(pred.trajectory, 1):
+        print(f"  waypoint {i:2d}: x {x:7.2f}  y {y:7.2f}")
+
+
+def cmd_import_weights(args: argparse.Namespace) -> None:
+    from tridentnet.models.io import save_model
+    from tridentnet.models.reference import import_reference
+
+    out = Path(args.out)
+    _new_file(out, "--out")
+    if out.exists():
+        raise TridentError(f"{out}: exists; choose a new file name")
+    model = import_reference(args.weights)
+    save_model(model, out)
+    print(f"{args.weights}: the authors' {model.config.name} imported into {out} (recipe reference, "
+          "their frame and PIL resize kept in its config; inputs and outputs in our ego frame)")
+
+
+def cmd_export(args: argparse.Namespace) -> None:
+    import logging
+
+    from tridentnet.runtime.export import export
+    from tridentnet.training.module import load_checkpoint
+
+    out = Path(args.out)
+    _new_file(out, "--out")
+    logging.getLogger("torch.onnx").setLevel(logging.ERROR)
+    net = load_checkpoint(args.checkpoint).net
+    export(net, out, args.format)
+    print(f"{out}: {net.config.name} as {args.format} (inputs semantic (B, S, S) uint8, plan (B, N, 3) float32; "
+          "outputs modes, covariances, probabilities, trajectory in the ego frame)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="tridentnet", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -390,6 +444,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--cache-dir")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("predict", help="the modes and arg-max trajectory of one sample (JSON + its PNG)")
+    p.add_argument("--checkpoint", required=True, help="model.safetensors, a .ckpt, or the authors' .pth")
+    p.add_argument("--sample", required=True, help="<segment>/graphs/<j>.json")
+    p.add_argument("--json", help="also write the prediction to this JSON file")
+    p.set_defaults(func=cmd_predict)
+
+    p = sub.add_parser("import-weights", help="the authors' published state_dict (.pth) as our model.safetensors")
+    p.add_argument("weights")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_import_weights)
+
+    p = sub.add_parser("export", help="a model with its preprocessing as ONNX or TorchScript (dynamic batch)")
+    p.add_argument("checkpoint", help="model.safetensors or a .ckpt")
+    p.add_argument("--format", choices=("onnx", "torchscript"), default="onnx")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_export)
     return parser
 
 

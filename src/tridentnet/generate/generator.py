@@ -119,7 +119,8 @@ def _pick_route(split: str, k: int, split_rule: RegionSplit) -> Route | None:
     ids = np.array(sorted(road_map.xy))
     region = split_rule.region(road_map.node_xy(list(ids)))
     candidates = ids[region == split]
-    dead_ends = [n for n in candidates if road_map.degree.get(int(n), 0) == 1]
+    places = set(road_map.turning_places(config.world.turning_min_stub))
+    dead_ends = [n for n in candidates if int(n) in places]
     for _ in range(60):
         a, b = (int(n) for n in rng.choice(candidates, 2, replace=False))
         via = int(rng.choice(dead_ends)) if dead_ends and rng.random() < config.drive.uturn_probability else None

@@ -31,6 +31,9 @@ class ConvEncoderConfig:
     shift: float = 0.5  # pixels scaled to [0, 1], minus shift, then normalised
     mean: tuple[float, ...] = IMAGENET_MEAN
     std: tuple[float, ...] = IMAGENET_STD
+    # how the image is brought to input_size: "area" (box average; ours) or "pil_bilinear" (PIL's BILINEAR
+    # resize of 8-bit RGB, rounded after each axis as PIL does: the authors' preprocessing, for their weights)
+    resize: Literal["area", "pil_bilinear"] = "area"
 
     def feature_size(self) -> int:
         size = self.input_size
@@ -121,12 +124,18 @@ class ModelConfig:
     cvae: CVAEConfig = field(default_factory=CVAEConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     recipe: str = "custom"  # the named recipe this config was made from (tridentnet.models.recipes), if any
+    # the frame the network computes in: "ego" (ours, x forward, y left) or "authors" (both axes negated: the
+    # frame of the authors' published weights). Inputs and outputs are always in the ego frame; "authors"
+    # negates plan positions on the way in and trajectories on the way out (covariances are unchanged).
+    frame: Literal["ego", "authors"] = "ego"
 
     def __post_init__(self) -> None:
         if self.model not in MODEL_NAMES:
             raise TridentError(f"unknown model {self.model!r}; choose one of {', '.join(MODEL_NAMES)}")
         if self.variant not in VARIANTS:
             raise TridentError(f"unknown variant {self.variant!r}; choose one of {', '.join(VARIANTS)}")
+        if self.frame not in ("ego", "authors"):
+            raise TridentError(f"unknown model frame {self.frame!r}; choose ego or authors")
 
     def to_dict(self) -> dict:
         return to_dict(self)

@@ -31,14 +31,30 @@ class ConvEncoder(nn.Module):
     def normalise(self, image: torch.Tensor) -> torch.Tensor:
         """(B, C, S, S) uint8 or float in [0, 255] -> (B, C, input_size, input_size) normalised float."""
         x = image.float()
-        if x.shape[-1] != self.config.input_size or x.shape[-2] != self.config.input_size:
-            x = F.interpolate(x, size=(self.config.input_size, self.config.input_size), mode="area")
+        size = self.config.input_size
+        if x.shape[-1] != size or x.shape[-2] != size:
+            x = pil_bilinear(x, size) if self.config.resize == "pil_bilinear" else \
+                F.interpolate(x, size=(size, size), mode="area")
         x = x / 255.0 - self.config.shift
         return (x - self.mean) / self.std
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        x = self.convs(self.normalise(image))  # (B, 64, 11, 11)
+    def embed(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalised input (B, C, input_size, input_size) -> embedding (B, out_dim)."""
+        x = self.convs(x)  # (B, 64, 11, 11)
         return F.leaky_relu(self.fc(x.flatten(1)))  # (B, out_dim)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return self.embed(self.normalise(image))
+
+
+def pil_bilinear(image: torch.Tensor, size: int) -> torch.Tensor:
+    """PIL's ``resize(BILINEAR)`` of 8-bit images, (B, C, S, S) float in [0, 255] -> (B, C, size, size): a
+    triangle filter widened by the reduction factor, applied along the width and then the height, each pass
+    rounded half up to an integer as PIL stores it. Equals PIL bit for bit on the authors' test vector."""
+    x = image.float()  # exact: at a 2x reduction the weights are multiples of 1/8
+    x = torch.floor(F.interpolate(x, size=(x.shape[-2], size), mode="bilinear", antialias=True) + 0.5).clamp(0, 255)
+    x = torch.floor(F.interpolate(x, size=(size, size), mode="bilinear", antialias=True) + 0.5).clamp(0, 255)
+    return x
 
 
 class GraphPlanEncoder(nn.Module):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -26,16 +27,42 @@ class Generation:
 
 
 class SemanticEncoder(nn.Module):
-    """Class-id crop (B, S, S) -> embedding (B, 1024): palette colours, resize, normalise, conv stack."""
+    """Class-id crop (B, S, S) -> embedding (B, 1024): palette colours, resize, normalise, conv stack.
+
+    With the area resize at exactly half size (the default 400 -> 200), colours, resize and normalisation are
+    one table lookup: each output pixel is the mean of its 2 x 2 block's normalised class colours, so the
+    block's four class ids index a table of C^4 precomputed pixels (the same numbers as the three steps, to
+    float rounding; ``tests/test_models.py``)."""
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.register_buffer("palette", torch.from_numpy(PALETTE.astype("float32")), persistent=False)
         self.encoder = ConvEncoder(config.semantic)
+        self.classes = len(PALETTE)
+        half = config.semantic.resize == "area" and config.crop_size == 2 * config.semantic.input_size
+        self.register_buffer("blocks", self._block_table() if half else torch.zeros(0, 3), persistent=False)
+
+    def _block_table(self) -> torch.Tensor:
+        """(C^4, 3): the normalised mean colour of every 2 x 2 block of class ids (a, b, c, d), row-major."""
+        cfg = self.encoder.config
+        colour = (PALETTE.astype("float64") / 255.0 - cfg.shift - np.array(cfg.mean)) / np.array(cfg.std)  # (C, 3)
+        c = self.classes
+        a, b, d, e = np.meshgrid(*[np.arange(c)] * 4, indexing="ij")
+        table = (colour[a] + colour[b] + colour[d] + colour[e]) / 4.0  # (C, C, C, C, 3)
+        return torch.from_numpy(table.reshape(c ** 4, 3).astype("float32"))
+
+    def preprocess(self, semantic: torch.Tensor) -> torch.Tensor:
+        """(B, S, S) class ids -> (B, 3, input_size, input_size) normalised encoder input."""
+        if self.blocks.numel():
+            ids = semantic.long()
+            c = self.classes
+            code = ((ids[:, 0::2, 0::2] * c + ids[:, 0::2, 1::2]) * c + ids[:, 1::2, 0::2]) * c + ids[:, 1::2, 1::2]
+            return self.blocks[code].permute(0, 3, 1, 2)  # (B, 3, S/2, S/2), channels-last in memory
+        rgb = self.palette[semantic.long()].permute(0, 3, 1, 2)  # (B, 3, S, S)
+        return self.encoder.normalise(rgb)
 
     def forward(self, semantic: torch.Tensor) -> torch.Tensor:
-        rgb = self.palette[semantic.long()].permute(0, 3, 1, 2)  # (B, 3, S, S)
-        return self.encoder(rgb)
+        return self.encoder.embed(self.preprocess(semantic))
 
 
 class TrajectoryGenerator(nn.Module):
@@ -50,19 +77,36 @@ class TrajectoryGenerator(nn.Module):
         self.plan_encoder = plan_encoder
         self.cvae = TrajectoryCVAE(config.cvae, plan_dim, config.semantic.out_dim)
 
-    def context(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """h_m (B, 128) from the batch's plan and semantic crop."""
+    @property
+    def sign(self) -> float:
+        """+1, or -1 where the network computes in the authors' frame (ours with both axes negated)."""
+        return -1.0 if self.config.frame == "authors" else 1.0
+
+    def _plan(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         if self.plan_key not in batch:
             raise TridentError(f"{self.config.name} needs '{self.plan_key}' in the batch")
-        h_plan = self.plan_encoder(batch[self.plan_key])
+        plan = batch[self.plan_key]
+        if self.sign < 0 and self.plan_key == "plan":  # (B, N, 3): negate px, py; keep the feature code
+            plan = plan * plan.new_tensor([-1.0, -1.0, 1.0])
+        return plan
+
+    def context(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """h_m (B, 128) from the batch's plan and semantic crop."""
+        h_plan = self.plan_encoder(self._plan(batch))
         h_sem = self.semantic_encoder(batch["semantic"])
         return self.cvae.context(h_plan, h_sem)
+
+    def decode(self, h_m: torch.Tensor) -> Modes:
+        """The K modes in the ego frame."""
+        modes = self.cvae.decode(h_m)
+        return modes if self.sign > 0 else Modes(-modes.means, modes.covariances)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Training forward: loss and its terms; needs batch['target'] (B, H, 2)."""
         h_m = self.context(batch)
-        modes = self.cvae.decode(h_m)
-        posterior = self.cvae.posterior_logits(h_m, batch["target"])
+        modes = self.decode(h_m)
+        # the posterior reads the target in the network's frame; the loss terms do not depend on the frame
+        posterior = self.cvae.posterior_logits(h_m, self.sign * batch["target"])
         terms = cvae_loss(modes, posterior, self.cvae.prior_logits(h_m), batch["target"], self.config.loss)
         weight = self.config.loss.offroad_weight
         if weight > 0:
@@ -77,10 +121,12 @@ class TrajectoryGenerator(nn.Module):
         return self.generate_from_context(h_m)
 
     def generate_from_context(self, h_m: torch.Tensor) -> Generation:
-        modes: Modes = self.cvae.decode(h_m)
+        modes = self.decode(h_m)
         probabilities = self.cvae.prior_logits(h_m).softmax(-1)  # (B, K)
         best = probabilities.argmax(-1)  # (B,)
-        trajectory = modes.means[torch.arange(h_m.shape[0], device=h_m.device), best]  # (B, H, 2)
+        _, k, h, _ = modes.means.shape
+        index = best[:, None, None, None].expand(-1, 1, h, 2)  # (B, 1, H, 2)
+        trajectory = modes.means.gather(1, index).squeeze(1)  # (B, H, 2)
         return Generation(modes.means, modes.covariances, probabilities, trajectory)
 
 

@@ -1,10 +1,18 @@
-"""The authors' reference model: how their parameter names map onto ours (the weights are the same tensors)."""
+"""The authors' reference model: how their parameter names map onto ours (the weights are the same tensors),
+and the import of their published ``state_dict`` into a model that takes our inputs and gives our outputs."""
 
 from __future__ import annotations
+
+import dataclasses
+import pickle
+from pathlib import Path
 
 import torch
 
 from tridentnet import TridentError
+from tridentnet.models.config import ModelConfig
+from tridentnet.models.networks import TrajectoryGenerator, build_model
+from tridentnet.models.recipes import recipe_model
 
 # their prefix -> ours; tensors keep their suffix (weight, bias, weight_ih_l0, ...)
 _PREFIXES = (
@@ -46,3 +54,53 @@ def from_reference(state_dict: dict[str, torch.Tensor]) -> dict[str, torch.Tenso
         if ours is not None:
             renamed[ours] = tensor
     return renamed
+
+
+def authors_config() -> ModelConfig:
+    """The config their published TridentNetV2-STPF weights run under: the ``reference`` recipe's math, plan
+    positions in metres, PIL's bilinear resize of the crop, and their frame (ours with both axes negated)
+    inside the network. Inputs and outputs stay in our ego frame."""
+    base = recipe_model("reference")
+    return dataclasses.replace(base, frame="authors",
+                               semantic=dataclasses.replace(base.semantic, resize="pil_bilinear"))
+
+
+def read_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
+    """The tensors of a PyTorch ``state_dict`` file (.pth / .pt), read with ``weights_only=True`` (a file that
+    holds anything but tensors and plain containers is refused, never run). Accepts the bare dict or one
+    nested under ``state_dict`` / ``model``; a DDP ``module.`` prefix is dropped."""
+    path = Path(path)
+    if not path.is_file():
+        raise TridentError(f"{path}: no such weights file")
+    try:
+        raw = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        raise TridentError(f"{path}: refused: the file holds objects other than weights (not loaded)") from err
+    except Exception as err:  # noqa: BLE001 - any unreadable file is the user's to fix
+        raise TridentError(f"{path}: not a readable PyTorch weights file ({type(err).__name__})") from err
+    for key in ("state_dict", "model"):
+        if isinstance(raw, dict) and isinstance(raw.get(key), dict):
+            raw = raw[key]
+    if not isinstance(raw, dict) or not raw or not all(isinstance(v, torch.Tensor) for v in raw.values()):
+        raise TridentError(f"{path}: not a state_dict (expected a mapping of parameter names to tensors)")
+    return {k.removeprefix("module."): v for k, v in raw.items()}
+
+
+def import_reference(path: str | Path) -> TrajectoryGenerator:
+    """Their TridentNetV2-STPF ``state_dict`` as our model (``authors_config``), every name and shape checked."""
+    theirs = read_state_dict(path)
+    try:
+        renamed = from_reference(theirs)
+    except TridentError as err:
+        raise TridentError(f"{path}: not the authors' TridentNetV2 weights: {err}") from err
+    model = build_model(authors_config())
+    ours = model.state_dict()
+    missing = sorted(set(ours) - set(renamed))
+    if missing:
+        raise TridentError(f"{path}: {len(missing)} parameter(s) missing, e.g. {missing[0]!r}")
+    for name, tensor in renamed.items():
+        if tuple(tensor.shape) != tuple(ours[name].shape):
+            raise TridentError(f"{path}: {name} has shape {tuple(tensor.shape)}, the model needs "
+                               f"{tuple(ours[name].shape)} (another variant or size of the model?)")
+    model.load_state_dict({k: v.float() for k, v in renamed.items()})
+    return model.eval()

@@ -76,6 +76,32 @@ class RoadMap:
     def node_xy(self, ids: list[int]) -> np.ndarray:
         return np.stack([self.xy[i] for i in ids])
 
+    def stub_length(self, node: int) -> float:
+        """Metres from a dead end along its road to the first node that is not a plain bend (degree != 2)."""
+        graph, length, previous, current = self.undirected, 0.0, None, node
+        while True:
+            ahead = [n for n in graph.neighbors(current) if n != previous]
+            if not ahead:
+                return length
+            nxt = ahead[0]
+            length += float(np.linalg.norm(self.xy[nxt] - self.xy[current]))
+            if self.degree[nxt] != 2 or nxt == node:
+                return length
+            previous, current = current, nxt
+
+    def turning_places(self, min_stub_m: float = 30.0, edge_margin_m: float = 30.0) -> list[int]:
+        """Dead ends where a car can turn round: the road leading there is at least ``min_stub_m`` long (a
+        shorter stub is a driveway or a mapping artefact beside the road) and the node is not within
+        ``edge_margin_m`` of the map's edge (where the extract cut a road that goes on)."""
+        lo, hi = self.bounds()
+        places = []
+        for node, d in self.degree.items():
+            xy = self.xy[node]
+            inside = bool(((xy - lo) > edge_margin_m).all() and ((hi - xy) > edge_margin_m).all())
+            if d == 1 and inside and self.stub_length(node) >= min_stub_m:
+                places.append(node)
+        return sorted(places)
+
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         pts = np.stack(list(self.xy.values()))
         return pts.min(0), pts.max(0)

@@ -147,7 +147,7 @@ def write_town(path: str | Path, config: TownConfig | None = None) -> dict[str, 
         start = grid[keys[key]]
         direction = rng.normal(0, 1, 2)
         direction /= np.linalg.norm(direction)
-        end = start + direction * rng.uniform(25, 45)
+        end = start + direction * rng.uniform(32, 50)  # long enough for a turning circle
         mid = (start + end) / 2
         b.way([junction_ids[keys[key]], b.node(mid), b.node(end)],
               {"highway": "residential", "lanes": "2", "sidewalk": "both", "name": "Dead End"})

@@ -21,6 +21,9 @@ class WorldConfig:
     stripe: float = 0.5  # zebra stripe width (and gap)
     junction_margin: float = 1.0  # extra radius of a junction's paved area
     turning_circle_radius: float = 7.0  # metres: the paved disc at a dead end (room for a U-turn)
+    # metres: a dead end gets a turning circle (and drives U-turn there) only at the end of a road at least
+    # this long and away from the map's edge (RoadMap.turning_places); driveway stubs just end
+    turning_min_stub: float = 30.0
     noise_blobs_per_km2: float = 600.0  # perception noise: misclassified blobs
     noise_holes_per_km2: float = 300.0  # and unmapped holes
     seed: int = 0

@@ -116,7 +116,7 @@ def build_world(road_map: RoadMap, config: WorldConfig | None = None, noise: boo
             canvas.line(pts, width + 2 * config.verge_width, SemanticClass.VEGETATION)
     for sidewalk in road_map.sidewalks:
         canvas.line(world.true_points(sidewalk), 2.0, SemanticClass.SIDEWALK)
-    dead_ends = [n for n, d in road_map.degree.items() if d == 1]
+    dead_ends = road_map.turning_places(config.turning_min_stub)  # where drives can turn round
     for node in dead_ends:  # the kerb of a turning circle
         canvas.disc(world.true_points(road_map.xy[node][None])[0],
                     config.turning_circle_radius + config.sidewalk_width, SemanticClass.SIDEWALK)

@@ -1,0 +1,155 @@
+"""The Python API: load a model, read a sample, predict.
+
+    model = tridentnet.load("runs/x/model.safetensors")      # or a .ckpt, or the authors' .pth
+    sample = tridentnet.read_sample("DATA/test/seg/graphs/12.json")
+    pred = model.predict(sample)                             # modes, probabilities, arg-max; ego frame
+
+Everything is in the ego frame (x forward, y left, metres). Inputs are checked here, with errors that say what
+was expected, instead of failing deep inside a layer.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tridentnet import TridentError
+from tridentnet.data.layout import GRAPHS, SEMANTIC, read_graph, read_semantic
+from tridentnet.data.meta import META_FILE, Conventions, DatasetMeta
+from tridentnet.data.plan import PRESENT, plan_features, plan_from_graph
+from tridentnet.models import TrajectoryGenerator
+from tridentnet.semantic import PALETTE
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One model input: the class-id crop and the plan graph."""
+
+    semantic: np.ndarray  # (S, S) uint8 class ids, ego at the centre, forward up
+    plan_xy: np.ndarray  # (P + F, 2) float32 node positions, ego frame, metres; traversed first, then planned
+    plan_flags: np.ndarray  # (P + F,) uint8 bit flags (tridentnet.data.plan): present, traversed, stop, crossing
+    source: Path | None = None  # the JSON it was read from
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """The model's answer for one sample."""
+
+    modes: np.ndarray  # (K, H, 2) mean waypoints of every mode, ego frame, metres
+    covariances: np.ndarray  # (K, H, 2, 2)
+    probabilities: np.ndarray  # (K,) prior p(z | m), sums to 1
+    trajectory: np.ndarray  # (H, 2) the most likely mode's waypoints
+
+    @property
+    def best(self) -> int:
+        """Index of the most likely mode."""
+        return int(self.probabilities.argmax())
+
+
+def _meta_for(json_path: Path) -> DatasetMeta:
+    """The conventions of the dataset a sample JSON belongs to: the nearest meta.json among the folders
+    above its segment (dataset root or split), else the authors' conventions."""
+    segment = json_path.parent.parent
+    for folder in (segment, segment.parent, segment.parent.parent):
+        if (folder / META_FILE).is_file():
+            return DatasetMeta.load(folder)
+    return DatasetMeta()
+
+
+def read_sample(path: str | Path, *, conventions: Conventions | None = None, traversed: int = 20,
+                planned: int = 20) -> Sample:
+    """A sample from ``<segment>/graphs/<j>.json`` and its ``<segment>/semantic/<j>.png``, in any layout the
+    loader reads (the dataset's meta.json gives the conventions, or pass ``conventions``)."""
+    path = Path(path)
+    if path.suffix != ".json" or path.parent.name != GRAPHS:
+        raise ValueError(f"{path}: expected a sample JSON at <segment>/{GRAPHS}/<j>.json")
+    if not path.is_file():
+        raise TridentError(f"{path}: no such sample")
+    conv = conventions or _meta_for(path).conventions
+    graph = read_graph(path)
+    if graph.get("is_sample", True) is False:
+        raise TridentError(f"{path}: a context frame (is_sample: false; poses for the targets), not a sample")
+    png = path.parent.parent / SEMANTIC / f"{path.stem}.png"
+    if not png.is_file():
+        raise TridentError(f"{path}: its semantic crop {png} is missing")
+    xy, flags = plan_from_graph(graph, traversed, planned, conv.node_frame)
+    semantic = read_semantic(png, conv.channel_order, conv.crop_size)
+    return Sample(semantic=semantic, plan_xy=xy, plan_flags=flags, source=path)
+
+
+class Model:
+    """A trained trajectory generator ready to predict (eval mode, no gradients)."""
+
+    def __init__(self, net: TrajectoryGenerator, *, device: str | torch.device = "cpu") -> None:
+        self.net = net.eval().to(device)
+        self.device = torch.device(device)
+
+    @property
+    def config(self):  # type: ignore[no-untyped-def]
+        return self.net.config
+
+    def __repr__(self) -> str:
+        return f"Model({self.config.name}, recipe={self.config.recipe}, frame={self.config.frame})"
+
+    def _check(self, sample: Sample) -> None:
+        cfg = self.config
+        size, nodes = cfg.crop_size, cfg.graph.nodes
+        semantic = np.asarray(sample.semantic)
+        if semantic.shape != (size, size):
+            raise ValueError(f"semantic: expected a ({size}, {size}) class-id crop, got shape {semantic.shape}")
+        if semantic.dtype.kind not in "ui":
+            raise ValueError(f"semantic: expected integer class ids, got dtype {semantic.dtype}")
+        if semantic.size and (semantic.min() < 0 or semantic.max() >= len(PALETTE)):
+            raise ValueError(f"semantic: class ids must lie in 0..{len(PALETTE) - 1}, found "
+                             f"{int(semantic.min())}..{int(semantic.max())}")
+        xy, flags = np.asarray(sample.plan_xy), np.asarray(sample.plan_flags)
+        if xy.shape != (nodes, 2) or flags.shape != (nodes,):
+            raise ValueError(f"plan: expected plan_xy ({nodes}, 2) and plan_flags ({nodes},), got {xy.shape} and "
+                             f"{flags.shape}")
+        if not np.isfinite(xy).all():
+            raise ValueError("plan_xy: every node position must be finite")
+        if not (flags & PRESENT).any():
+            raise ValueError("plan_flags: no node is present; the model needs a plan")
+
+    def _batch(self, samples: Sequence[Sample]) -> dict[str, torch.Tensor]:
+        for sample in samples:
+            self._check(sample)
+        semantic = torch.from_numpy(np.stack([np.asarray(s.semantic, np.uint8) for s in samples]))
+        xy = torch.from_numpy(np.stack([np.asarray(s.plan_xy, np.float32) for s in samples]))
+        flags = torch.from_numpy(np.stack([np.asarray(s.plan_flags, np.uint8) for s in samples]))
+        batch = {"semantic": semantic, "plan": plan_features(xy, flags, self.config.variant)}
+        return {k: v.to(self.device) for k, v in batch.items()}
+
+    def predict(self, sample: Sample | Sequence[Sample]) -> Prediction | list[Prediction]:
+        """The modes, their probabilities and the arg-max trajectory of one sample (or of a list of them)."""
+        if self.config.model != "tridentnet_v2":
+            raise ValueError(f"predict takes graph-plan samples; {self.config.name} needs a rasterized plan")
+        single = isinstance(sample, Sample)
+        samples = [sample] if single else list(sample)
+        if not samples or not all(isinstance(s, Sample) for s in samples):
+            raise ValueError("predict: expected a Sample or a non-empty list of Samples (tridentnet.read_sample)")
+        with torch.inference_mode():
+            gen = self.net.generate(self._batch(samples))
+        out = [Prediction(modes=gen.means[i].cpu().numpy(), covariances=gen.covariances[i].cpu().numpy(),
+                          probabilities=gen.probabilities[i].cpu().numpy(), trajectory=gen.trajectory[i].cpu().numpy())
+               for i in range(len(samples))]
+        return out[0] if single else out
+
+
+def load(path: str | Path, *, device: str | torch.device = "cpu") -> Model:
+    """A model from our ``model.safetensors`` or Lightning ``.ckpt``, or from the authors' published
+    ``state_dict`` (``.pth`` / ``.pt``, converted on the fly; ``tridentnet import-weights`` saves it)."""
+    path = Path(path)
+    if not path.is_file():
+        raise TridentError(f"{path}: no such model file")
+    if path.suffix in (".pth", ".pt"):
+        from tridentnet.models.reference import import_reference
+
+        return Model(import_reference(path), device=device)
+    from tridentnet.training.module import load_checkpoint
+
+    return Model(load_checkpoint(path).net, device=device)

@@ -1,0 +1,1 @@
+"""Running a trained model outside training: export (ONNX, TorchScript) and fast inference."""

@@ -1,0 +1,66 @@
+"""``tridentnet export``: the model with its preprocessing as one ONNX or TorchScript file.
+
+Inputs: ``semantic`` (B, S, S) uint8 class ids and ``plan`` (B, P + F, 3) float32 (px, py in the ego frame,
+metres; the variant's feature code). Outputs: ``modes`` (B, K, H, 2), ``covariances`` (B, K, H, 2, 2),
+``probabilities`` (B, K) and ``trajectory`` (B, H, 2), all in the ego frame. The batch size is dynamic.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from tridentnet import TridentError
+from tridentnet.models import TrajectoryGenerator
+
+INPUTS = ("semantic", "plan")
+OUTPUTS = ("modes", "covariances", "probabilities", "trajectory")
+FORMATS = ("onnx", "torchscript")
+OPSET = 18
+
+
+class ExportedGenerator(nn.Module):
+    """(semantic, plan) -> (modes, covariances, probabilities, trajectory): ``generate`` with plain tensors."""
+
+    def __init__(self, net: TrajectoryGenerator) -> None:
+        super().__init__()
+        if net.config.model != "tridentnet_v2":
+            raise TridentError(f"export: {net.config.name} takes a rasterized plan; export supports TridentNetV2")
+        self.net = net.eval()
+
+    def forward(self, semantic: torch.Tensor, plan: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        gen = self.net.generate_from_context(self.net.context({"semantic": semantic, "plan": plan}))
+        return gen.means, gen.covariances, gen.probabilities, gen.trajectory
+
+
+def example_inputs(net: TrajectoryGenerator, batch: int = 2) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(0)
+    size, nodes = net.config.crop_size, net.config.graph.nodes
+    semantic = torch.randint(0, 6, (batch, size, size), generator=g, dtype=torch.uint8)
+    plan = torch.cat([torch.randn(batch, nodes, 2, generator=g) * 20, torch.randint(0, 3, (batch, nodes, 1),
+                                                                                  generator=g).float()], -1)
+    return semantic, plan
+
+
+def export(net: TrajectoryGenerator, out: Path, fmt: str) -> None:
+    """Write the model to ``out`` (via a temporary file: no half-written file under the final name)."""
+    if fmt not in FORMATS:
+        raise TridentError(f"unknown export format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    module = ExportedGenerator(net)
+    for p in module.parameters():
+        p.requires_grad_(False)
+    inputs = example_inputs(net)
+    tmp = out.with_name(out.name + ".tmp")
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        if fmt == "torchscript":
+            torch.jit.save(torch.jit.trace(module, inputs, check_trace=False), str(tmp))
+        else:
+            batch = torch.export.Dim("batch", min=1, max=4096)
+            torch.onnx.export(module, inputs, str(tmp), input_names=list(INPUTS), output_names=list(OUTPUTS),
+                              dynamic_shapes={"semantic": {0: batch}, "plan": {0: batch}}, opset_version=OPSET,
+                              dynamo=True, verbose=False, optimize=True)
+    tmp.replace(out)
