@@ -331,6 +331,44 @@ def cmd_export(args: argparse.Namespace) -> None:
           "outputs modes, covariances, probabilities, trajectory in the ego frame)")
 
 
+def cmd_replay(args: argparse.Namespace) -> None:
+    import numpy as np
+
+    import tridentnet
+    from tridentnet.maps import resolve_map
+    from tridentnet.osm.ingest import read_map
+    from tridentnet.runtime.replay import frame_strip, replay
+
+    for flag in ("out", "json"):
+        if getattr(args, flag):
+            _new_file(Path(getattr(args, flag)), f"--{flag}")
+    model = tridentnet.load(args.checkpoint)
+    road_map = read_map(resolve_map(args.map))
+    result = replay(model, road_map, Path(args.data), args.segment, realtime=args.realtime,
+                    cache_dir=Path(args.cache_dir) if args.cache_dir else None)
+    ms = result["latencies"] * 1e3
+    p50, p99, worst = np.percentile(ms, 50), np.percentile(ms, 99), ms.max()
+    scores = result["scores"]
+    print(f"replay {args.segment}: {len(ms)} frames, step latency p50 {p50:.2f} ms, p99 {p99:.2f} ms, "
+          f"max {worst:.2f} ms ({model.config.name}, {torch_threads()} threads)")
+    if scores.get("samples"):
+        print(f"  online on its {scores['samples']} samples: ADE {scores['ade_full']:.3f} m, FDE {scores['fde']:.3f} m, "
+              f"DAC {scores['dac_full']:.3f}; crops equal to the dataset's: {100 * scores['crops_equal_to_dataset']:.0f} %")
+    if args.out:
+        frame_strip(result, model.config.resolution, Path(args.out))
+        print(f"  frames: {args.out}")
+    if args.json:
+        report = {"segment": args.segment, "frames": len(ms), "latency_ms": {"p50": p50, "p99": p99, "max": worst},
+                  "scores": scores}
+        Path(args.json).write_text(json.dumps(report, indent=2))
+
+
+def torch_threads() -> int:
+    import torch
+
+    return torch.get_num_threads()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="tridentnet", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -455,6 +493,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("weights")
     p.add_argument("--out", required=True)
     p.set_defaults(func=cmd_import_weights)
+
+    p = sub.add_parser("replay", help="drive a generated segment again through the online generator (10 Hz)")
+    p.add_argument("--map", required=True, help="the OSM map the dataset was generated from (or: helsinki)")
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--data", required=True)
+    p.add_argument("--segment", required=True, help="SPLIT/NAME, e.g. test/0003")
+    p.add_argument("--realtime", action="store_true", help="hold the drive's own 10 Hz instead of full speed")
+    p.add_argument("--out", help="a PNG strip of frames with the predicted modes")
+    p.add_argument("--json", help="also write latency and scores to this JSON file")
+    p.add_argument("--cache-dir")
+    p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("export", help="a model with its preprocessing as ONNX or TorchScript (dynamic batch)")
     p.add_argument("checkpoint", help="model.safetensors or a .ckpt")

@@ -26,6 +26,7 @@ from tridentnet.semantic import save_indexed_png
 from tridentnet.world.render import World
 
 MATCH_WINDOW_M = 15.0  # the closest plan node is searched this far along the route from the ego
+ROUTE_FILE = "route.json"  # <segment>/route.json: the drive's route, OSM node ids
 RASTER_COLOURS = np.array([(0, 0, 0), (255, 255, 255), (0, 255, 0)], np.uint8)  # none, road, route (RGB)
 
 
@@ -136,8 +137,10 @@ def write_drive(out: Path, road_map: RoadMap, world: World, route: Route, drive:
     raster = route_raster(road_map, route, raster_origin, roads.shape, config, roads)
     for folder in ("graphs", "semantic", "routed"):
         (out / folder).mkdir(parents=True, exist_ok=True)
+    # the route as OSM node ids: what `tridentnet replay` drives again through the online generator
+    (out / ROUTE_FILE).write_text(json.dumps({"osm_nodes": [int(n) for n in route.nodes]}))
     for i in range(len(drive.time)):
-        graph = _plan_graph(nodes, nodes_s, feats, drive.gps[i], float(drive.path_s[i]), config)
+        graph = plan_graph(nodes, nodes_s, feats, drive.gps[i], float(drive.path_s[i]), config)
         graph.update(_frame_record(road_map, drive, i, bool(is_sample[i]), labels[i]))
         (out / "graphs" / f"{i}.json").write_text(json.dumps(graph))
         if not is_sample[i]:
@@ -165,10 +168,12 @@ def route_heading(nodes: np.ndarray, nodes_s: np.ndarray, k: int, s_ego: float) 
     return math.atan2(float(chord[1]), float(chord[0]))
 
 
-def _plan_graph(nodes: np.ndarray, nodes_s: np.ndarray, feats: list[set[str]], gps: np.ndarray, s_ego: float,
+def plan_graph(nodes: np.ndarray, nodes_s: np.ndarray, feats: list[set[str]], gps: np.ndarray, s_ego: float,
                 config: SampleConfig) -> dict[str, Any]:
     """The plan graph of one frame: nodes around the route waypoint closest to the GPS position, relative to it
-    and rotated by the route's orientation there."""
+    and rotated by the route's orientation there. ``s_ego`` (the ego's arc position along the route, in the
+    units of ``nodes_s``) picks which stretch of the route is searched, so a route that passes a place twice is
+    matched to the right visit. The one code path of the dataset generator and the online generator."""
     near = np.flatnonzero(np.abs(nodes_s - s_ego) <= MATCH_WINDOW_M)
     if len(near) == 0:
         near = np.array([int(np.argmin(np.abs(nodes_s - s_ego)))])

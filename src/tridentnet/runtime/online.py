@@ -1,0 +1,200 @@
+"""The online generator: pose in, 12 modes out, at the car's rate (``OnlineGenerator.step``).
+
+Each step builds the plan graph and the semantic crop exactly as the dataset generator does (the same
+functions: ``generate.samples.plan_graph`` and the semantic source's ``crop``), so a model sees online what it
+saw in training. Everything ``step`` needs is in memory: the map, the route, the semantic raster.
+
+Frames: poses, GPS positions and headings are in the map's local metric frame (east, north metres from the
+OSM file's centre; ``RoadMap.frame.to_xy`` converts lat/lon), yaw counter-clockwise from east. Predictions come
+back in the ego frame (x forward, y left) and in the map frame.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from tridentnet import TridentError
+from tridentnet.api import Model, Prediction, Sample
+from tridentnet.data.plan import plan_from_graph
+from tridentnet.frames import ego_to_map
+from tridentnet.generate.samples import SampleConfig, plan_graph, plan_nodes
+from tridentnet.osm.ingest import RoadMap
+from tridentnet.osm.planner import Planner, Route
+
+
+class SemanticSource(Protocol):
+    """Anything that gives the class-id crop around a pose: a generated ``World``, a ``SemanticRaster``."""
+
+    def crop(self, position: np.ndarray, yaw: float, size: int = 400,
+             resolution: float | None = None) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class OnlineConfig:
+    replan_distance_m: float = 20.0  # re-plan (Dijkstra from here) when the GPS is this far from the route
+    arrive_distance_m: float = 5.0  # the destination is reached within this distance (along the route)
+    track_window_m: float = 30.0  # the route's stretch searched for the ego, around the last match
+    sample: SampleConfig = field(default_factory=SampleConfig)
+
+
+@dataclass
+class OnlineStep:
+    """What one ``step`` returns."""
+
+    prediction: Prediction  # modes, probabilities, arg-max, ego frame
+    trajectory_map: np.ndarray  # (H, 2) the arg-max trajectory in the map frame
+    modes_map: np.ndarray  # (K, H, 2) every mode in the map frame
+    sample: Sample  # the model's input (plan graph and crop) of this step
+    graph: dict  # the plan graph as the dataset JSON stores it
+    route_s: float  # metres along the route
+    remaining_m: float  # metres of route left
+    arrived: bool
+    replanned: bool
+    latency_s: float  # wall time of this step
+
+
+class OnlineGenerator:
+    """A trained model driven by live poses along a route to a destination."""
+
+    def __init__(self, model: Model, road_map: RoadMap, semantic: SemanticSource, *,
+                 route: Route | None = None, destination: int | tuple[float, float] | None = None,
+                 start: int | tuple[float, float] | None = None, config: OnlineConfig | None = None) -> None:
+        if model.config.model != "tridentnet_v2":
+            raise TridentError(f"the online generator runs TridentNetV2; {model.config.name} needs a raster plan")
+        self.model, self.map, self.semantic = model, road_map, semantic
+        self.config = config or OnlineConfig()
+        sample = self.config.sample
+        if (sample.traversed, sample.planned) != (model.config.graph.traversed, model.config.graph.planned):
+            raise TridentError("online config: plan sizes differ from the model's")
+        self.planner = Planner(road_map)
+        if route is None:
+            if destination is None or start is None:
+                raise TridentError("the online generator needs a route, or a start and a destination")
+            route = self.planner.route(start, destination)
+        self.destination = int(route.nodes[-1])
+        self._set_route(route)
+
+    def _set_route(self, route: Route) -> None:
+        if len(route.nodes) < 2:
+            raise TridentError("the route has fewer than two nodes")
+        self.route = route
+        self.nodes, self.feats, _ = plan_nodes(self.map, route, self.config.sample.max_node_spacing)
+        steps = np.linalg.norm(np.diff(self.nodes, axis=0), axis=1)
+        self.nodes_s = np.concatenate([[0.0], np.cumsum(steps)])  # (N,) metres along the route
+        self.tree = cKDTree(self.nodes)
+        self.s: float | None = None  # the ego's arc position, unknown until the first step
+
+    def _track(self, gps: np.ndarray) -> tuple[float, float]:
+        """(arc position, distance to the route) of the GPS fix: its projection on the route's segments, searched
+        around the last match (everywhere at the first step)."""
+        if self.s is None:
+            near = np.arange(len(self.nodes) - 1)
+        else:
+            window = np.abs(self.nodes_s[:-1] - self.s) <= self.config.track_window_m
+            near = np.flatnonzero(window) if window.any() else np.arange(len(self.nodes) - 1)
+        a, b = self.nodes[near], self.nodes[near + 1]
+        ab = b - a
+        t = np.clip(((gps - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+        dist = np.linalg.norm(a + t[:, None] * ab - gps, axis=1)
+        best = int(np.argmin(dist))
+        return float(self.nodes_s[near[best]] + t[best] * np.linalg.norm(ab[best])), float(dist[best])
+
+    def _replan(self, gps: np.ndarray) -> None:
+        """A new shortest route from the road node nearest the car to the destination."""
+        _, index = self.planner.tree.query(gps)
+        start = int(self.planner.ids[index])
+        if start == self.destination:
+            return
+        self._set_route(self.planner.route(start, self.destination))
+
+    def step(self, pose: np.ndarray, gps: np.ndarray, imu_heading: float, time_s: float) -> OnlineStep:
+        """One prediction. ``pose`` (x, y, yaw): where the semantic map is cropped (the localisation pose);
+        ``gps`` (x, y): where the plan is matched; ``imu_heading`` (rad) for the plan raster of the baseline
+        (not used by TridentNetV2, kept for the same interface); ``time_s`` the frame's time."""
+        start = time.perf_counter()
+        pose, gps = np.asarray(pose, np.float64), np.asarray(gps, np.float64)
+        if pose.shape != (3,) or gps.shape != (2,) or not (np.isfinite(pose).all() and np.isfinite(gps).all()):
+            raise ValueError("step: expected a finite pose (x, y, yaw) and gps (x, y) in the map frame")
+        s, off_route = self._track(gps)
+        replanned = False
+        if off_route > self.config.replan_distance_m:
+            self._replan(gps)
+            s, off_route = self._track(gps)
+            replanned = True
+        self.s = s
+        graph = plan_graph(self.nodes, self.nodes_s, self.feats, gps, s, self.config.sample)
+        xy, flags = plan_from_graph(graph, self.config.sample.traversed, self.config.sample.planned, "ego")
+        crop = self.semantic.crop(pose[:2], float(pose[2]), self.model.config.crop_size)
+        sample = Sample(semantic=crop, plan_xy=xy, plan_flags=flags)
+        pred = self.model.predict(sample)
+        assert isinstance(pred, Prediction)
+        yaw = float(pose[2])
+        modes_map = ego_to_map(pred.modes.reshape(-1, 2), pose[:2], yaw).reshape(pred.modes.shape)
+        remaining = float(self.nodes_s[-1] - s)
+        return OnlineStep(prediction=pred, trajectory_map=modes_map[pred.best], modes_map=modes_map, sample=sample,
+                          graph=graph, route_s=s, remaining_m=remaining,
+                          arrived=remaining <= self.config.arrive_distance_m, replanned=replanned,
+                          latency_s=time.perf_counter() - start)
+
+
+@dataclass
+class SemanticRaster:
+    """A georeferenced class-id raster, north up: the semantic map a robot localises in.
+
+    ``origin`` is the map-frame (x, y) of the top-left corner, ``resolution`` metres per pixel; read one from a
+    semantic-colour PNG and its world file (``.pgw``/``.wld``: six lines A, D, B, E, C, F with C, F the centre of
+    the top-left pixel, in the map's local frame) with :meth:`read`.
+    """
+
+    raster: np.ndarray  # (H, W) uint8 class ids
+    origin: np.ndarray  # (x0, y1)
+    resolution: float
+
+    def crop(self, position: np.ndarray, yaw: float, size: int = 400, resolution: float | None = None) -> np.ndarray:
+        import cv2
+
+        from tridentnet.frames import crop_affine
+
+        matrix = crop_affine(position, yaw, size, resolution or self.resolution, self.origin, self.resolution)
+        return cv2.warpAffine(self.raster, matrix, (size, size), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    @classmethod
+    def read(cls, png: str | Path, world_file: str | Path | None = None, channel_order: str = "RGB") -> SemanticRaster:
+        from PIL import Image
+
+        from tridentnet.semantic import classify_colours
+
+        png = Path(png)
+        wld = Path(world_file) if world_file else png.with_suffix(".pgw")
+        if not wld.is_file():
+            raise TridentError(f"{png}: no world file {wld} (six lines: A, D, B, E, C, F)")
+        try:
+            a, d, b, e, c, f = (float(v) for v in wld.read_text().split())
+        except ValueError as err:
+            raise TridentError(f"{wld}: expected six numbers (A, D, B, E, C, F)") from err
+        if abs(b) > 1e-9 or abs(d) > 1e-9 or a <= 0 or not math.isclose(-e, a, rel_tol=1e-6):
+            raise TridentError(f"{wld}: only north-up rasters with square pixels are supported")
+        Image.MAX_IMAGE_PIXELS = 2_000_000_000
+        with Image.open(png) as image:
+            ids, foreign = classify_colours(np.asarray(image.convert("RGB")), channel_order)
+        if foreign > 0.02:
+            raise TridentError(f"{png}: {100 * foreign:.0f} % of its pixels are no class colour")
+        return cls(raster=ids, origin=np.array([c - a / 2, f + a / 2]), resolution=a)
+
+    def write(self, png: str | Path) -> None:
+        """The raster as a class-colour PNG with its ``.pgw`` world file beside it."""
+        from tridentnet.semantic import save_indexed_png
+
+        png = Path(png)
+        save_indexed_png(png, self.raster)
+        r = self.resolution
+        png.with_suffix(".pgw").write_text("\n".join(repr(float(v)) for v in (
+            r, 0.0, 0.0, -r, self.origin[0] + r / 2, self.origin[1] - r / 2)) + "\n")

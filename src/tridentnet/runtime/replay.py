@@ -1,0 +1,146 @@
+"""``tridentnet replay``: a generated drive driven again through the online generator, frame by frame.
+
+The dataset's meta.json names the map (checked by its sha256) and the world the generator rendered; the
+segment's ``route.json`` the route. Each frame's true pose, GPS fix and IMU heading go into
+``OnlineGenerator.step`` at the drive's 10 Hz (or as fast as possible); the predictions are scored against the
+loader's ground truth on the frames that are samples.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from tridentnet import TridentError
+from tridentnet.api import Model
+from tridentnet.config import from_dict
+from tridentnet.data.config import LoaderConfig
+from tridentnet.data.dataset import open_split
+from tridentnet.data.meta import DatasetMeta
+from tridentnet.generate.samples import ROUTE_FILE, SampleConfig
+from tridentnet.metrics.functional import displacement_errors, drivable_area_compliance
+from tridentnet.osm.ingest import RoadMap
+from tridentnet.osm.planner import Route
+from tridentnet.runtime.online import OnlineConfig, OnlineGenerator
+from tridentnet.world.config import WorldConfig
+from tridentnet.world.render import World, build_world
+
+
+@dataclass
+class Frame:
+    j: int
+    pose: np.ndarray  # (3,) true x, y, heading: where the world is cropped
+    gps: np.ndarray  # (2,) map frame
+    imu_heading: float
+    time: float
+
+
+def dataset_world(meta: DatasetMeta, road_map: RoadMap) -> tuple[World, SampleConfig]:
+    """The world (and sample config) the generator rendered for a dataset, rebuilt from its meta.json."""
+    generator = meta.provenance.get("generator", {})
+    if not generator:
+        raise TridentError("replay needs a dataset made by `tridentnet generate` (its meta.json names the world)")
+    sha = generator.get("map", {}).get("sha256")
+    if sha and sha != road_map.sha256:
+        raise TridentError(f"the dataset was generated from another map (sha256 {sha[:12]}…, this map "
+                           f"{road_map.sha256[:12]}…)")
+    config = generator.get("config", {})
+    return build_world(road_map, from_dict(WorldConfig, config.get("world", {}))), \
+        from_dict(SampleConfig, config.get("sample", {}))
+
+
+def read_frames(segment: Path, road_map: RoadMap) -> tuple[Route, list[Frame]]:
+    route_file = segment / ROUTE_FILE
+    if not route_file.is_file():
+        raise TridentError(f"{segment}: no {ROUTE_FILE} (datasets generated before it was written cannot be "
+                           "replayed; generate again)")
+    nodes = [int(n) for n in json.loads(route_file.read_text())["osm_nodes"]]
+    missing = [n for n in nodes if n not in road_map.xy]
+    if missing:
+        raise TridentError(f"{route_file}: node {missing[0]} is not on this map")
+    xy = road_map.node_xy(nodes)
+    route = Route(nodes=nodes, xy=xy, length=float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()))
+    frames = []
+    for path in sorted((segment / "graphs").glob("*.json"), key=lambda p: int(p.stem)):
+        g = json.loads(path.read_text())
+        lat, lon = g["gps_latlon"]
+        gps = np.asarray(road_map.frame.to_xy(np.array(lat), np.array(lon)), np.float64)
+        frames.append(Frame(j=int(path.stem), pose=np.asarray(g["true_pose"], np.float64), gps=gps,
+                            imu_heading=float(g["imu_heading"]), time=float(g["timestamp"])))
+    return route, frames
+
+
+def replay(model: Model, road_map: RoadMap, data: Path, segment: str, *, realtime: bool = False,
+           cache_dir: Path | None = None, progress: bool = True) -> dict[str, Any]:
+    """Drive ``<data>/<split>/<segment>`` (``segment`` = "split/name") through the online generator."""
+    split, _, name = segment.partition("/")
+    folder = data / split / name
+    if not name or not (folder / "graphs").is_dir():
+        raise TridentError(f"{folder}: no such segment; give --segment SPLIT/NAME (e.g. test/0003)")
+    meta = DatasetMeta.load(data)
+    world, sample_config = dataset_world(meta, road_map)
+    route, frames = read_frames(folder, road_map)
+    online = OnlineGenerator(model, road_map, world, route=route, config=OnlineConfig(sample=sample_config))
+    online.step(frames[0].pose, frames[0].gps, frames[0].imu_heading, frames[0].time)  # warm-up
+    online.s = None
+    steps, latencies = {}, []
+    clock = time.perf_counter()
+    for frame in tqdm(frames, desc=f"replay {segment}", unit="frame", disable=not progress):
+        if realtime:  # hold the drive's own rate
+            wait = frame.time - frames[0].time - (time.perf_counter() - clock)
+            if wait > 0:
+                time.sleep(wait)
+        out = online.step(frame.pose, frame.gps, frame.imu_heading, frame.time)
+        latencies.append(out.latency_s)
+        steps[frame.j] = out
+    return {"segment": segment, "frames": frames, "steps": steps, "latencies": np.array(latencies),
+            "scores": _score(steps, data, split, name, model, cache_dir)}
+
+
+def _score(steps: dict, data: Path, split: str, name: str, model: Model, cache_dir: Path | None) -> dict[str, Any]:
+    """ADE / FDE / DAC of the online predictions on the segment's samples, against the loader's ground truth."""
+    cache = open_split(data, split, LoaderConfig(horizon=model.config.cvae.horizon), cache_dir)
+    seg_index = cache.info["segments"].index(name)
+    rows = [i for i, s in enumerate(cache.info["segment"]) if s == seg_index]
+    if not rows:
+        return {"samples": 0}
+    pred = torch.from_numpy(np.stack([steps[cache.info["sample"][r]].prediction.trajectory for r in rows]))
+    target = torch.from_numpy(np.ascontiguousarray(cache.arrays["target"][rows]))
+    semantic = torch.from_numpy(np.ascontiguousarray(cache.arrays["semantic"][rows]))
+    errors = displacement_errors(pred.float(), target.float())
+    dac_full, _ = drivable_area_compliance(pred.float(), semantic, model.config.resolution)
+    same_crop = np.mean([np.array_equal(steps[cache.info["sample"][r]].sample.semantic, cache.arrays["semantic"][r])
+                         for r in rows])
+    return {"samples": len(rows), "ade_full": float(errors["ade_full"].mean()), "fde": float(errors["fde"].mean()),
+            "dac_full": float(dac_full.float().mean()), "crops_equal_to_dataset": float(same_crop)}
+
+
+def frame_strip(result: dict[str, Any], resolution: float, out: Path, count: int = 6) -> None:
+    """``count`` frames of the drive side by side: crop, plan, the 12 modes (the arg-max in yellow)."""
+    from PIL import Image
+
+    from tridentnet.viz import render_sample
+
+    steps = result["steps"]
+    keys = sorted(steps)
+    picks = [keys[int(i)] for i in np.linspace(0, len(keys) - 1, min(count, len(keys)))]
+    tiles = []
+    for j in picks:
+        s = steps[j]
+        tiles.append(render_sample(s.sample.semantic, resolution, s.sample.plan_xy, s.sample.plan_flags,
+                                   means=s.prediction.modes, probabilities=s.prediction.probabilities, scale=1))
+    strip = Image.new("RGB", (sum(t.width for t in tiles), max(t.height for t in tiles)))
+    x = 0
+    for tile in tiles:
+        strip.paste(tile, (x, 0))
+        x += tile.width
+    tmp = out.with_name(out.name + ".tmp.png")
+    strip.save(tmp)
+    tmp.replace(out)

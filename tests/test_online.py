@@ -1,0 +1,112 @@
+"""The online generator against the dataset generator (one code path), re-planning, and replay."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import tridentnet
+from tridentnet.cli import main
+from tridentnet.data.layout import read_semantic
+from tridentnet.data.meta import DatasetMeta
+from tridentnet.data.plan import plan_from_graph
+from tridentnet.generate.generator import generate, preset_config
+from tridentnet.models import ModelConfig, build_model
+from tridentnet.models.io import save_model
+from tridentnet.osm.ingest import read_map
+from tridentnet.osm.town import TownConfig, write_town
+from tridentnet.runtime.online import OnlineConfig, OnlineGenerator, SemanticRaster
+from tridentnet.runtime.replay import dataset_world, read_frames
+
+
+@pytest.fixture(scope="module")
+def drives(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    folder = tmp_path_factory.mktemp("online")
+    town = folder / "town.osm"
+    write_town(town, TownConfig(blocks_x=4, blocks_y=4, seed=2))
+    config = preset_config("nominal", 60, 0)
+    config = dataclasses.replace(config, samples={"train": 30, "test": 30})
+    generate(town, folder / "data", config, workers=1)
+    return town, folder / "data"
+
+
+@pytest.fixture(scope="module")
+def model_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("m") / "model.safetensors"
+    save_model(build_model(ModelConfig()), path)
+    return path
+
+
+def test_online_steps_rebuild_the_dataset_samples(drives: tuple[Path, Path], model_file: Path) -> None:
+    """Fed a generated drive's poses, GPS fixes and IMU headings, every step's plan graph and crop are the ones
+    the dataset generator wrote for that frame (its JSON and PNG, read back by the loader's readers)."""
+    town, data = drives
+    road_map = read_map(town)
+    world, sample_config = dataset_world(DatasetMeta.load(data), road_map)
+    model = tridentnet.load(model_file)
+    compared = 0
+    for segment in sorted((data / "test").iterdir())[:3]:
+        route, frames = read_frames(segment, road_map)
+        online = OnlineGenerator(model, road_map, world, route=route, config=OnlineConfig(sample=sample_config))
+        for frame in frames:
+            step = online.step(frame.pose, frame.gps, frame.imu_heading, frame.time)
+            graph = json.loads((segment / "graphs" / f"{frame.j}.json").read_text())
+            want_xy, want_flags = plan_from_graph(graph, 20, 20, "ego")
+            np.testing.assert_allclose(step.sample.plan_xy, want_xy, atol=2e-4)  # the JSON keeps 4 decimals
+            np.testing.assert_array_equal(step.sample.plan_flags, want_flags)
+            png = segment / "semantic" / f"{frame.j}.png"
+            if png.is_file():
+                np.testing.assert_array_equal(step.sample.semantic, read_semantic(png, "RGB", 400))
+                compared += 1
+            assert not step.replanned
+        assert step.arrived and step.remaining_m < 5.0  # the drive ends at the destination
+    assert compared >= 5
+
+
+def test_online_replans_off_route_and_runs_on_a_semantic_raster(drives: tuple[Path, Path], model_file: Path,
+                                                               tmp_path: Path) -> None:
+    town, data = drives
+    road_map = read_map(town)
+    world, _ = dataset_world(DatasetMeta.load(data), road_map)
+    raster = SemanticRaster(world.raster, world.origin, world.config.resolution)
+    raster.write(tmp_path / "world.png")
+    read_back = SemanticRaster.read(tmp_path / "world.png")
+    np.testing.assert_array_equal(read_back.raster, world.raster)
+    np.testing.assert_allclose(read_back.origin, world.origin)
+    ids = sorted(road_map.xy)
+    online = OnlineGenerator(tridentnet.load(model_file), road_map, read_back, start=ids[0], destination=ids[-1])
+    first = online.route.nodes[0]
+    start_xy = road_map.xy[first]
+    step = online.step(np.array([*start_xy, 0.0]), start_xy, 0.0, 0.0)
+    assert not step.replanned and step.prediction.modes.shape == (12, 10, 2)
+    np.testing.assert_array_equal(step.sample.semantic, world.crop(start_xy, 0.0, 400))
+    far = next(road_map.xy[n] for n in ids if min(np.linalg.norm(online.nodes - road_map.xy[n], axis=1)) > 60)
+    step = online.step(np.array([*far, 0.0]), far, 0.0, 0.1)  # the car left the route: a new one from here
+    assert step.replanned and online.route.nodes[-1] == ids[-1]
+    assert np.linalg.norm(online.route.xy[0] - far) < 1.0
+    with pytest.raises(ValueError, match="finite pose"):
+        online.step(np.array([np.nan, 0.0, 0.0]), far, 0.0, 0.2)
+
+
+def test_replay_command(drives: tuple[Path, Path], model_file: Path, tmp_path: Path,
+                        capsys: pytest.CaptureFixture[str]) -> None:
+    town, data = drives
+    segment = sorted((data / "test").iterdir())[0].name
+    out = tmp_path / "strip.png"
+    args = ["replay", "--map", str(town), "--checkpoint", str(model_file), "--data", str(data),
+            "--segment", f"test/{segment}", "--out", str(out), "--json", str(tmp_path / "r.json"),
+            "--cache-dir", str(tmp_path / "cache")]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "p50" in printed and "p99" in printed and "ADE" in printed
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["scores"]["crops_equal_to_dataset"] == 1.0 and report["frames"] > 10
+    assert out.stat().st_size > 1000
+    assert main([*args[:-2], "--segment", "test/nope"]) == 2
+    assert "no such segment" in capsys.readouterr().err
