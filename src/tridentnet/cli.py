@@ -352,8 +352,9 @@ def cmd_replay(args: argparse.Namespace) -> None:
     print(f"replay {args.segment}: {len(ms)} frames, step latency p50 {p50:.2f} ms, p99 {p99:.2f} ms, "
           f"max {worst:.2f} ms ({model.config.name}, {torch_threads()} threads)")
     if scores.get("samples"):
-        print(f"  online on its {scores['samples']} samples: ADE {scores['ade_full']:.3f} m, FDE {scores['fde']:.3f} m, "
-              f"DAC {scores['dac_full']:.3f}; crops equal to the dataset's: {100 * scores['crops_equal_to_dataset']:.0f} %")
+        equal = 100 * scores["crops_equal_to_dataset"]
+        print(f"  online on its {scores['samples']} samples: ADE {scores['ade_full']:.3f} m, "
+              f"FDE {scores['fde']:.3f} m, DAC {scores['dac_full']:.3f}; crops equal to the dataset's: {equal:.0f} %")
     if args.out:
         frame_strip(result, model.config.resolution, Path(args.out))
         print(f"  frames: {args.out}")
