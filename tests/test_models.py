@@ -176,3 +176,22 @@ def test_block_table_preprocessing_equals_colours_area_resize_and_normalisation(
     want = ((area - 0.5) - np.array([0.485, 0.456, 0.406])) / np.array([0.229, 0.224, 0.225])
     got = encoder.preprocess(torch.from_numpy(ids)).permute(0, 2, 3, 1).numpy()
     np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+def test_decoder_equals_a_grucell_loop_on_the_concatenated_input() -> None:
+    """The decoder's precomputed input gates against nn.GRUCell / the Linear heads step by step."""
+    torch.manual_seed(0)
+    net = build_model(ModelConfig()).eval()
+    cvae = net.cvae
+    h_m = torch.randn(3, cvae.config.context_dim)
+    with torch.no_grad():
+        got = cvae.decode(h_m)
+        k = cvae.config.modes
+        zh = torch.cat([torch.eye(k).expand(3, k, k), h_m[:, None].expand(3, k, h_m.shape[-1])], -1).reshape(3 * k, -1)
+        state, previous, means = cvae.decoder_init(zh), torch.zeros(3 * k, 2), []
+        for _ in range(cvae.config.horizon):
+            state = cvae.decoder(torch.cat([zh, previous], -1), state)
+            previous = cvae.mean_head(state)
+            means.append(previous)
+    want = torch.stack(means, 1).view(3, k, cvae.config.horizon, 2)
+    torch.testing.assert_close(got.means, want, atol=1e-5, rtol=1e-5)

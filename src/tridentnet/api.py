@@ -84,9 +84,15 @@ def read_sample(path: str | Path, *, conventions: Conventions | None = None, tra
 class Model:
     """A trained trajectory generator ready to predict (eval mode, no gradients)."""
 
-    def __init__(self, net: TrajectoryGenerator, *, device: str | torch.device = "cpu") -> None:
+    def __init__(self, net: TrajectoryGenerator, *, device: str | torch.device = "cpu", backend: str = "eager",
+                 precision: str = "fp32") -> None:
         self.net = net.eval().to(device)
         self.device = torch.device(device)
+        self._fast = None
+        if backend != "eager" or precision != "fp32":  # tridentnet.runtime.fast: a faster copy for predict
+            from tridentnet.runtime.fast import FastGenerator
+
+            self._fast = FastGenerator(self.net, precision=precision, backend=backend)
 
     @property
     def config(self):  # type: ignore[no-untyped-def]
@@ -132,24 +138,28 @@ class Model:
         samples = [sample] if single else list(sample)
         if not samples or not all(isinstance(s, Sample) for s in samples):
             raise ValueError("predict: expected a Sample or a non-empty list of Samples (tridentnet.read_sample)")
+        batch = self._batch(samples)
         with torch.inference_mode():
-            gen = self.net.generate(self._batch(samples))
+            gen = self._fast(batch["semantic"], batch["plan"]) if self._fast else self.net.generate(batch)
         out = [Prediction(modes=gen.means[i].cpu().numpy(), covariances=gen.covariances[i].cpu().numpy(),
                           probabilities=gen.probabilities[i].cpu().numpy(), trajectory=gen.trajectory[i].cpu().numpy())
                for i in range(len(samples))]
         return out[0] if single else out
 
 
-def load(path: str | Path, *, device: str | torch.device = "cpu") -> Model:
+def load(path: str | Path, *, device: str | torch.device = "cpu", backend: str = "eager",
+         precision: str = "fp32") -> Model:
     """A model from our ``model.safetensors`` or Lightning ``.ckpt``, or from the authors' published
-    ``state_dict`` (``.pth`` / ``.pt``, converted on the fly; ``tridentnet import-weights`` saves it)."""
+    ``state_dict`` (``.pth`` / ``.pt``, converted on the fly; ``tridentnet import-weights`` saves it).
+    ``backend`` ("eager", "jit", "compile") and ``precision`` ("fp32", "bf16", "int8") choose how ``predict``
+    runs (``tridentnet.runtime.fast``; results/bench.md has their speed and accuracy)."""
     path = Path(path)
     if not path.is_file():
         raise TridentError(f"{path}: no such model file")
     if path.suffix in (".pth", ".pt"):
         from tridentnet.models.reference import import_reference
 
-        return Model(import_reference(path), device=device)
+        return Model(import_reference(path), device=device, backend=backend, precision=precision)
     from tridentnet.training.module import load_checkpoint
 
-    return Model(load_checkpoint(path).net, device=device)
+    return Model(load_checkpoint(path).net, device=device, backend=backend, precision=precision)

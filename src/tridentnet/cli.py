@@ -190,7 +190,7 @@ def cmd_show(args: argparse.Namespace) -> None:
     from tridentnet.viz import render_sample
 
     module = load_checkpoint(args.checkpoint) if args.checkpoint else None
-    loader = loader_for(module.model_config) if module else LoaderConfig()
+    loader = loader_for(module.model_config, module.loader_config) if module else LoaderConfig()
     cache = open_split(Path(args.dir), args.split, loader, Path(args.cache_dir) if args.cache_dir else None)
     if not 0 <= args.index < len(cache):
         raise TridentError(f"--index {args.index}: the {args.split} split has samples 0..{len(cache) - 1}")
@@ -370,6 +370,22 @@ def torch_threads() -> int:
     return torch.get_num_threads()
 
 
+def cmd_bench(args: argparse.Namespace) -> None:
+    from tridentnet.runtime.bench import format_bench, run_bench
+
+    if args.json:
+        _new_file(Path(args.json), "--json")
+    if args.device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise TridentError(f"--device {args.device}: this torch build has no CUDA device")
+    result = run_bench(quick=args.quick, device=args.device, threads=args.threads)
+    print(format_bench(result))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="tridentnet", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -506,6 +522,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cache-dir")
     p.set_defaults(func=cmd_replay)
 
+    p = sub.add_parser("bench", help="inference, training, loading and online speed on this machine")
+    p.add_argument("--quick", action="store_true", help="fewer paths and repeats: under a minute")
+    p.add_argument("--json", help="also write the measurements to this JSON file")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--threads", type=_non_negative_int, default=0, help="torch threads (0: torch's default)")
+    p.set_defaults(func=cmd_bench)
+
     p = sub.add_parser("export", help="a model with its preprocessing as ONNX or TorchScript (dynamic batch)")
     p.add_argument("checkpoint", help="model.safetensors or a .ckpt")
     p.add_argument("--format", choices=("onnx", "torchscript"), default="onnx")
@@ -521,8 +544,8 @@ def main(argv: list[str] | None = None) -> int:
     except TridentError as err:
         print(f"tridentnet: error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("tridentnet: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as err:
+        print(f"tridentnet: interrupted{': ' + str(err) if str(err) else ''}", file=sys.stderr)
         return 130
     return 0
 

@@ -1,4 +1,5 @@
-"""Process a split once into memory-mapped arrays, keyed by a hash of the source files and the config.
+"""Process a split once into memory-mapped arrays, keyed by a hash of the source files' contents, the config and
+the code that builds it.
 
 A cache folder ``<cache_dir>/<split>-<hash>/`` holds one ``.npy`` per field (read with mmap) and
 ``info.json``. It is written to a temporary folder and renamed into place, so a half-built cache is never
@@ -11,6 +12,7 @@ import hashlib
 import json
 import os
 import shutil
+import signal
 import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
@@ -37,10 +39,27 @@ def default_cache_dir() -> Path:
     return Path(base) / "tridentnet"
 
 
-def cache_key(segments: list[Segment], meta: DatasetMeta, config: LoaderConfig) -> str:
-    """Hash of every source file's path, size and mtime, the dataset's conventions and the loader config."""
+# the modules whose code decides what a cache holds: editing any of them invalidates every cache
+_CACHE_CODE = ("data/cache.py", "data/scan.py", "data/targets.py", "data/plan.py", "data/layout.py", "data/meta.py",
+               "data/config.py", "semantic.py", "frames.py")
+
+
+def code_digest() -> str:
+    """Hash of the source of the modules that build a cache (so a code change cannot reuse stale arrays)."""
+    root = Path(__file__).resolve().parent.parent
     digest = hashlib.sha256()
-    header = {"version": CACHE_VERSION, "config": asdict(config), "meta": meta.to_json()}
+    for name in _CACHE_CODE:
+        digest.update(name.encode() + b"\0" + (root / name).read_bytes())
+    return digest.hexdigest()
+
+
+def cache_key(segments: list[Segment], meta: DatasetMeta, config: LoaderConfig) -> str:
+    """Hash of every source file's name and content, the dataset's conventions, the loader config and the code
+    that builds caches. Content, not size and mtime: a same-size edit whose mtime was kept (``cp -p``,
+    ``rsync -t``, a restored backup) is seen. Hashing reads every file once per run (~1 s for a
+    NominalScenes-sized split)."""
+    digest = hashlib.sha256()
+    header = {"version": CACHE_VERSION, "config": asdict(config), "meta": meta.to_json(), "code": code_digest()}
     digest.update(json.dumps(header, sort_keys=True).encode())
     for segment in segments:
         for folder in ("graphs", "semantic", "routed"):
@@ -48,9 +67,15 @@ def cache_key(segments: list[Segment], meta: DatasetMeta, config: LoaderConfig) 
             if not path.is_dir():
                 continue
             for entry in sorted(os.scandir(path), key=lambda e: e.name):
-                stat = entry.stat()
-                digest.update(f"{segment.name}/{folder}/{entry.name}:{stat.st_size}:{stat.st_mtime_ns};".encode())
+                digest.update(f"{segment.name}/{folder}/{entry.name}:".encode())
+                with open(entry.path, "rb") as f:
+                    digest.update(hashlib.file_digest(f, "sha256").digest())
     return digest.hexdigest()[:16]
+
+
+def _ignore_interrupts() -> None:
+    """Worker initializer: Ctrl-C is the parent's to handle (it removes the half-built cache)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _fill_images(task: tuple[str, str, str, list[int], list[str]]) -> int:
@@ -80,7 +105,7 @@ def _write_images(out: Path, kind: str, paths: list[Path], channel_order: str, w
             for task in tasks:
                 bar.update(_fill_images(task))
         else:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
+            with ProcessPoolExecutor(max_workers=workers, initializer=_ignore_interrupts) as pool:
                 for done in pool.map(_fill_images, tasks):
                     bar.update(done)
 

@@ -12,6 +12,7 @@ import json
 import math
 import os
 import shutil
+import signal
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -100,6 +101,7 @@ _STATE: dict[str, Any] = {}
 
 
 def _init_worker(map_path: str, config: GeneratorConfig) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: it removes the output
     road_map = read_map(map_path)
     world = build_world(road_map, config.world)
     lo, hi = road_map.bounds()

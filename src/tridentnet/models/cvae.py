@@ -75,22 +75,40 @@ class TrajectoryCVAE(nn.Module):
         return centre_and_bound(self.posterior(torch.cat([h_m, h_y], -1)), cfg.logit_clamp, cfg.bounds == "soft")
 
     def decode(self, h_m: torch.Tensor) -> Modes:
-        """Decode all K modes in parallel: h_m (B, ctx) -> means (B, K, H, 2), covariances (B, K, H, 2, 2)."""
+        """Decode all K modes in parallel: h_m (B, ctx) -> means (B, K, H, 2), covariances (B, K, H, 2, 2).
+
+        The GRU cell's input is [one-hot z, h_m, previous waypoint]; its first two parts do not change between
+        steps, so their share of the input gates is computed once (the one-hot part is a column of the weight),
+        and each step adds only the previous waypoint's share: the same function as ``nn.GRUCell`` on the
+        concatenated input (``tests/test_models.py``), without its B*K x (K + ctx) product at every step."""
         cfg = self.config
-        batch, k = h_m.shape[0], cfg.modes
-        z = torch.eye(k, dtype=h_m.dtype, device=h_m.device).expand(batch, k, k)  # (B, K, K)
-        zh = torch.cat([z, h_m[:, None].expand(batch, k, h_m.shape[-1])], -1).reshape(batch * k, -1)
-        state = self.decoder_init(zh)  # (B*K, hidden)
-        previous = zh.new_zeros(batch * k, 2)
+        batch, k, hidden = h_m.shape[0], cfg.modes, cfg.decoder_hidden
+        w_init = self.decoder_init.weight  # (hidden, K + ctx)
+        state = (w_init[:, :k].t()[None] + F.linear(h_m, w_init[:, k:], self.decoder_init.bias)[:, None])
+        state = state.reshape(batch * k, hidden)  # (B*K, hidden)
+        w_ih, w_hh = self.decoder.weight_ih, self.decoder.weight_hh  # (3 hidden, K + ctx + 2), (3 hidden, hidden)
+        ctx = h_m.shape[-1]
+        fixed = w_ih[:, :k].t()[None] + F.linear(h_m, w_ih[:, k : k + ctx], self.decoder.bias_ih)[:, None]
+        fixed = fixed.reshape(batch * k, 3 * hidden)  # (B*K, 3 hidden): the input gates of z and h_m
+        w_prev = w_ih[:, k + ctx :]  # (3 hidden, 2)
+        w_head = torch.cat([self.mean_head.weight, self.cov_head.weight])  # (5, hidden)
+        b_head = torch.cat([self.mean_head.bias, self.cov_head.bias])  # (5,)
+        previous = h_m.new_zeros(batch * k, 2)
+        soft = cfg.bounds == "soft"
         means, covs = [], []
         for _ in range(cfg.horizon):
-            state = self.decoder(torch.cat([zh, previous], -1), state)
-            mean = self.mean_head(state) + (previous if cfg.increments else 0.0)  # (B*K, 2)
-            raw = self.cov_head(state)  # (B*K, 3): sigma_x^2, sigma_xy, sigma_y^2
-            soft = cfg.bounds == "soft"
-            var_x = bound(raw[:, 0], cfg.var_min, cfg.var_max, soft)
-            cov_xy = bound(raw[:, 1], -cfg.cov_abs_max, cfg.cov_abs_max, soft)
-            var_y = bound(raw[:, 2], cfg.var_min, cfg.var_max, soft)
+            gi = torch.addmm(fixed, previous, w_prev.t())  # (B*K, 3 hidden)
+            gh = F.linear(state, w_hh, self.decoder.bias_hh)  # (B*K, 3 hidden)
+            i_r, i_z, i_n = gi.chunk(3, -1)
+            h_r, h_z, h_n = gh.chunk(3, -1)
+            reset, update = torch.sigmoid(i_r + h_r), torch.sigmoid(i_z + h_z)
+            new = torch.tanh(i_n + reset * h_n)
+            state = new + update * (state - new)  # (1 - z) n + z h
+            head = F.linear(state, w_head, b_head)  # (B*K, 5): mean x, y; sigma_x^2, sigma_xy, sigma_y^2
+            mean = head[:, :2] + (previous if cfg.increments else 0.0)  # (B*K, 2)
+            var_x = bound(head[:, 2], cfg.var_min, cfg.var_max, soft)
+            cov_xy = bound(head[:, 3], -cfg.cov_abs_max, cfg.cov_abs_max, soft)
+            var_y = bound(head[:, 4], cfg.var_min, cfg.var_max, soft)
             covs.append(torch.stack([torch.stack([var_x, cov_xy], -1), torch.stack([cov_xy, var_y], -1)], -2))
             means.append(mean)
             previous = mean

@@ -13,12 +13,26 @@ from tridentnet.models.config import ModelConfig
 from tridentnet.models.networks import TrajectoryGenerator, build_model
 
 
-def save_model(model: TrajectoryGenerator, path: str | Path) -> None:
+def save_model(model: TrajectoryGenerator, path: str | Path, loader: dict | None = None) -> None:
+    """Weights, their config, the package version and (when given) the loader config that built the
+    training targets, in one safetensors file (written beside, then renamed)."""
+    from tridentnet import __version__
+
     path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    save_file(tensors, str(tmp), metadata={"tridentnet_config": json.dumps(model.config.to_dict())})
+    metadata = {"tridentnet_config": json.dumps(model.config.to_dict()), "tridentnet_version": __version__}
+    if loader:
+        metadata["tridentnet_loader"] = json.dumps(loader)
+    save_file(tensors, str(tmp), metadata=metadata)
     tmp.replace(path)
+
+
+def read_loader_config(path: str | Path) -> dict | None:
+    """The loader config saved with a model file, if any."""
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata() or {}
+    return json.loads(meta["tridentnet_loader"]) if "tridentnet_loader" in meta else None
 
 
 def load_model(path: str | Path) -> TrajectoryGenerator:

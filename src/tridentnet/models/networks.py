@@ -59,7 +59,7 @@ class SemanticEncoder(nn.Module):
             code = ((ids[:, 0::2, 0::2] * c + ids[:, 0::2, 1::2]) * c + ids[:, 1::2, 0::2]) * c + ids[:, 1::2, 1::2]
             return self.blocks[code].permute(0, 3, 1, 2)  # (B, 3, S/2, S/2), channels-last in memory
         rgb = self.palette[semantic.long()].permute(0, 3, 1, 2)  # (B, 3, S, S)
-        return self.encoder.normalise(rgb)
+        return self.encoder.normalise(rgb).to(self.blocks.dtype)  # the network's dtype (bf16 inference)
 
     def forward(self, semantic: torch.Tensor) -> torch.Tensor:
         return self.encoder.embed(self.preprocess(semantic))

@@ -14,6 +14,7 @@ from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
 from tridentnet import TridentError
+from tridentnet.config import to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataset, collate_batch, open_split
 from tridentnet.metrics import TrajectoryMetrics
@@ -37,7 +38,7 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
     breakdowns, the wrong-side rate on turns, and how the model uses its modes."""
     module = load_checkpoint(checkpoint, device)
     config = module.model_config
-    loader = loader_for(config, loader)
+    loader = loader_for(config, loader or module.loader_config)  # the targets the model was trained on
     cache = open_split(data, split, loader, cache_dir)
     if config.model == "tridentnet" and not cache.info["has_raster"]:
         raise TridentError(f"{data}/{split}: the raster baseline needs routed/<j>.png in every segment")
@@ -94,6 +95,7 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
         "drives": int(len(np.unique(drives))),
         "recipe": config.recipe,
         "model": config.to_dict(),
+        "loader": to_dict(loader),
         "results": results,
         "modes": {
             "entropy_mean": float(h.mean()), "entropy_std": float(h.std()),

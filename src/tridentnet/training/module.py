@@ -16,7 +16,7 @@ from tridentnet.config import from_dict, to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.metrics import TrajectoryMetrics
 from tridentnet.models import ModelConfig, TrajectoryGenerator, build_model
-from tridentnet.models.io import load_model
+from tridentnet.models.io import load_model, read_loader_config
 from tridentnet.training.augment import AugmentConfig, augment_batch
 
 CHECKPOINT_KIND = "tridentnet"
@@ -32,20 +32,26 @@ class OptimConfig:
 
 class TrajectoryModule(L.LightningModule):
     def __init__(self, model: dict[str, Any], optim: dict[str, Any] | None = None, kind: str = CHECKPOINT_KIND,
-                 augment: dict[str, Any] | None = None):
+                 augment: dict[str, Any] | None = None, loader: dict[str, Any] | None = None,
+                 provenance: dict[str, Any] | None = None):
         super().__init__()
         self.save_hyperparameters()
         self.model_config = ModelConfig.from_dict(model)
         self.optim_config = from_dict(OptimConfig, optim or {})
         self.augment_config = from_dict(AugmentConfig, augment or {})
+        # how the training targets were built (spacing, horizon, ...): evaluate rebuilds them the same way
+        self.loader_config: LoaderConfig | None = from_dict(LoaderConfig, loader) if loader else None
         self.net: TrajectoryGenerator = build_model(self.model_config)
         self.val_metrics = TrajectoryMetrics(self.model_config.resolution)
 
     @classmethod
-    def create(cls, model: ModelConfig, optim: OptimConfig | None = None,
-               augment: AugmentConfig | None = None) -> TrajectoryModule:
+    def create(cls, model: ModelConfig, optim: OptimConfig | None = None, augment: AugmentConfig | None = None,
+               loader: LoaderConfig | None = None, provenance: dict[str, Any] | None = None) -> TrajectoryModule:
+        """``provenance``: what made the run (package version, data folder, the train split's cache key: a
+        fingerprint of its files' contents), saved in every checkpoint."""
         return cls(model=model.to_dict(), optim=to_dict(optim or OptimConfig()),
-                   augment=to_dict(augment or AugmentConfig()))
+                   augment=to_dict(augment or AugmentConfig()), loader=to_dict(loader) if loader else None,
+                   provenance=provenance or {})
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         batch = augment_batch(batch, self.augment_config)
@@ -114,12 +120,13 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     path = Path(path)
     if path.suffix == ".safetensors" and path.is_file():  # exported weights with their config
         net = load_model(path)
-        module = TrajectoryModule(model=net.config.to_dict())
+        module = TrajectoryModule(model=net.config.to_dict(), loader=read_loader_config(path))
         module.net.load_state_dict(net.state_dict())
         return module.to(map_location).eval()
     raw = read_checkpoint(path)
     hparams = raw["hyper_parameters"]
-    module = TrajectoryModule(model=hparams["model"], optim=hparams.get("optim"))
+    module = TrajectoryModule(model=hparams["model"], optim=hparams.get("optim"), loader=hparams.get("loader"),
+                              provenance=hparams.get("provenance"))
     try:
         module.load_state_dict(raw["state_dict"])
     except RuntimeError as err:

@@ -14,7 +14,7 @@ from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger, Logger
 
-from tridentnet import TridentError
+from tridentnet import TridentError, __version__
 from tridentnet.config import to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataModule
@@ -105,12 +105,13 @@ def _flatten(prefix: str, value: Any) -> dict[str, Any]:
 
 
 def _check_same_run(resume: Path, hparams: dict[str, Any], model: ModelConfig, optim: OptimConfig,
-                    augment: AugmentConfig) -> None:
+                    augment: AugmentConfig, loader: LoaderConfig) -> None:
     """--resume continues the run it names: a command line whose model, loss, optimiser or augmentation
     differs from the checkpoint's is refused, naming the first differences."""
     saved = _flatten("", {"model": hparams.get("model", {}), "optim": hparams.get("optim", {}),
-                          "augment": hparams.get("augment", {})})
-    wanted = _flatten("", {"model": model.to_dict(), "optim": to_dict(optim), "augment": to_dict(augment)})
+                          "augment": hparams.get("augment", {}), "loader": hparams.get("loader") or {}})
+    wanted = _flatten("", {"model": model.to_dict(), "optim": to_dict(optim), "augment": to_dict(augment),
+                           "loader": to_dict(loader) if hparams.get("loader") else {}})
     diff = [f"{k} {saved.get(k)!r} -> {wanted.get(k)!r}" for k in sorted(set(saved) | set(wanted))
             if saved.get(k) != wanted.get(k)]
     if diff:
@@ -133,7 +134,8 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config:
             raise TridentError(f"{resume}: holds a {resumed.name} model, not {model.name}")
         if "optimizer_states" not in raw:
             raise TridentError(f"{resume}: holds weights only; resume from RUN/checkpoints/last.ckpt")
-        _check_same_run(resume, raw["hyper_parameters"], model, optim, augment or AugmentConfig())
+        _check_same_run(resume, raw["hyper_parameters"], model, optim, augment or AugmentConfig(),
+                        loader_for(model, loader))
     logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
     for noise in (".*LeafSpec.*", ".*smaller than the logging interval.*", ".*does not have many workers.*"):
         warnings.filterwarnings("ignore", message=noise)
@@ -147,15 +149,24 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config:
         config=loader_for(model, loader), cache_dir=cache_dir, need_raster=model.model == "tridentnet",
     )
     datamodule.prepare_data()  # build caches up front so errors surface before any process is launched
-    module = TrajectoryModule.create(model, optim, augment)
+    loader_config = loader_for(model, loader)
+    provenance = {"version": __version__, "data": str(Path(data).resolve()),
+                  "train_cache": datamodule._cache(datamodule.train_split).path.name}  # split-<content hash>
+    module = TrajectoryModule.create(model, optim, augment, loader=loader_config, provenance=provenance)
     out.mkdir(parents=True, exist_ok=True)
     # weights_only: Lightning reloads the file itself; never let it unpickle arbitrary objects
-    trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resume else None, weights_only=True)
+    try:
+        trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resume else None, weights_only=True)
+    except SystemExit as exc:  # Lightning's own Ctrl-C handling ends in sys.exit(1): report it as an interrupt
+        if trainer.interrupted:
+            raise KeyboardInterrupt(f"training interrupted; {out / 'checkpoints' / 'last.ckpt'} holds the last "
+                                    "finished epoch (--resume it)") from exc
+        raise
     summary: dict[str, Any] = {"model": model.name, "epochs": trainer.current_epoch, "out": str(out)}
     best = trainer.checkpoint_callbacks[1]
     summary["best_checkpoint"] = getattr(best, "best_model_path", "")
     summary["val"] = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
     if trainer.is_global_zero:
-        save_model(module.net, out / "model.safetensors")
+        save_model(module.net, out / "model.safetensors", loader=to_dict(loader_config))
         (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary

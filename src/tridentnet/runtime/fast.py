@@ -1,0 +1,93 @@
+"""Fast inference: the trained generator in an inference precision and a graph backend.
+
+``FastGenerator(net, precision=..., backend=...)`` is called like ``net.generate`` on (semantic, plan) and
+returns the same :class:`~tridentnet.models.Generation`, in float32:
+
+- precision ``fp32`` (the weights as trained), ``bf16`` (weights and activations in bfloat16: oneDNN runs the
+  convolutions and matrix products on AMX / AVX512-BF16 where the CPU has them) or ``int8`` (dynamic int8
+  quantisation of the large Linear layers: encoders and fusion; activations quantised per call);
+- backend ``eager`` (plain PyTorch, inference mode), ``jit`` (a traced, frozen TorchScript graph) or
+  ``compile`` (``torch.compile`` with Inductor and frozen weights; the first call compiles, ~10-30 s) or
+  ``autotune`` (the same with ``mode="max-autotune"``: Inductor times its own GEMM templates, AMX for bf16,
+  against the library kernels and keeps the fastest; compiling takes minutes).
+
+Every combination is checked against the eager float32 model (``tests/test_fast.py``); ``results/bench.md``
+gives their speed and the test-set metrics of the reduced precisions.
+"""
+
+from __future__ import annotations
+
+import copy
+import warnings
+
+import torch
+from torch import nn
+
+from tridentnet import TridentError
+from tridentnet.models import Generation, TrajectoryGenerator
+
+PRECISIONS = ("fp32", "bf16", "int8")
+BACKENDS = ("eager", "jit", "compile", "autotune")
+
+
+class _Generate(nn.Module):
+    """(semantic, plan) -> (means, covariances, probabilities, trajectory), float32 out."""
+
+    def __init__(self, net: TrajectoryGenerator, dtype: torch.dtype) -> None:
+        super().__init__()
+        self.net, self.dtype = net, dtype
+
+    def forward(self, semantic: torch.Tensor, plan: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        gen = self.net.generate_from_context(self.net.context({"semantic": semantic, "plan": plan.to(self.dtype)}))
+        return gen.means.float(), gen.covariances.float(), gen.probabilities.float(), gen.trajectory.float()
+
+
+class FastGenerator:
+    """An inference-only copy of ``net`` (the original is left untouched)."""
+
+    def __init__(self, net: TrajectoryGenerator, *, precision: str = "fp32", backend: str = "jit") -> None:
+        if precision not in PRECISIONS:
+            raise TridentError(f"unknown precision {precision!r}; choose one of {', '.join(PRECISIONS)}")
+        if backend not in BACKENDS:
+            raise TridentError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+        if net.config.model != "tridentnet_v2":
+            raise TridentError("FastGenerator runs TridentNetV2 (graph plan)")
+        self.config, self.precision, self.backend = net.config, precision, backend
+        work = copy.deepcopy(net).eval()
+        for p in work.parameters():
+            p.requires_grad_(False)
+        dtype = torch.float32
+        if precision == "bf16":
+            work, dtype = work.to(torch.bfloat16), torch.bfloat16
+        elif precision == "int8":
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                # the large layers only: the decoder reads its weights directly (precomputed input gates)
+                spec = {name: torch.ao.quantization.default_dynamic_qconfig for name, m in work.named_modules()
+                        if isinstance(m, nn.Linear) and not name.startswith("cvae.") or name.startswith("cvae.fusion.")}
+                work = torch.ao.quantization.quantize_dynamic(work, spec, dtype=torch.qint8)
+        module = _Generate(work, dtype).eval()
+        self.module: nn.Module | torch.jit.ScriptModule
+        if backend == "jit":
+            with torch.no_grad(), warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                traced = torch.jit.trace(module, self._example(), check_trace=False)
+                self.module = torch.jit.freeze(traced)
+        elif backend in ("compile", "autotune"):
+            import torch._inductor.config as inductor
+
+            inductor.freezing = True  # weights become constants: oneDNN prepacks them once
+            mode = "max-autotune" if backend == "autotune" else None  # autotune: times GEMM kernels, picks
+            self.module = torch.compile(module, dynamic=False, mode=mode)
+        else:
+            self.module = module
+
+    def _example(self) -> tuple[torch.Tensor, torch.Tensor]:
+        size, nodes = self.config.crop_size, self.config.graph.nodes
+        return torch.zeros(1, size, size, dtype=torch.uint8), torch.zeros(1, nodes, 3)
+
+    def __call__(self, semantic: torch.Tensor, plan: torch.Tensor) -> Generation:
+        """semantic (B, S, S) uint8 class ids, plan (B, P + F, 3) float32 -> the modes, as ``net.generate``."""
+        with torch.inference_mode():
+            means, covariances, probabilities, trajectory = self.module(semantic, plan)
+        return Generation(means, covariances, probabilities, trajectory)

@@ -1,0 +1,75 @@
+"""The fast inference paths against the eager float32 model, and the benchmark's arithmetic."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from tridentnet.cli import main
+from tridentnet.models import build_model
+from tridentnet.models.recipes import recipe_model
+from tridentnet.runtime.bench import example_batch, forward_macs
+from tridentnet.runtime.fast import FastGenerator
+
+
+@pytest.fixture(scope="module")
+def net():  # type: ignore[no-untyped-def]
+    torch.manual_seed(3)
+    return build_model(recipe_model("default")).eval()
+
+
+# (precision, backend): tolerance on the modes (metres) and on the probabilities
+PATHS = [("fp32", "eager", 1e-5, 1e-6), ("fp32", "jit", 1e-4, 1e-5), ("bf16", "jit", 0.25, 0.02),
+         ("int8", "eager", 0.25, 0.02), ("int8", "jit", 0.25, 0.02)]
+
+
+@pytest.mark.parametrize(("precision", "backend", "metres", "prob"), PATHS)
+def test_fast_paths_match_the_eager_model(net, precision: str, backend: str, metres: float,  # type: ignore[no-untyped-def]
+                                          prob: float) -> None:
+    fast = FastGenerator(net, precision=precision, backend=backend)
+    for size in (1, 5):  # traced at batch 1: other batch sizes run the same graph
+        batch = example_batch(net.config, size, seed=size)
+        batch["plan"][..., 1] += torch.linspace(-3, 3, size)[:, None]  # differ from sample to sample
+        with torch.no_grad():
+            want = net.generate(batch)
+        got = fast(batch["semantic"], batch["plan"])
+        assert got.means.dtype == torch.float32 and got.means.shape == want.means.shape
+        assert (got.means - want.means).abs().max().item() <= metres
+        assert (got.probabilities - want.probabilities).abs().max().item() <= prob
+        assert torch.equal(got.trajectory, got.means[torch.arange(size), got.probabilities.argmax(-1)])
+    assert all(p.dtype == torch.float32 for p in net.parameters())  # the original model is untouched
+
+
+def test_compiled_path_matches_the_eager_model(net) -> None:  # type: ignore[no-untyped-def]
+    fast = FastGenerator(net, precision="fp32", backend="compile")
+    batch = example_batch(net.config, 2)
+    with torch.no_grad():
+        want = net.generate(batch)
+    got = fast(batch["semantic"], batch["plan"])
+    np.testing.assert_allclose(got.means.numpy(), want.means.numpy(), atol=1e-4)
+
+
+def test_forward_flops_agree_with_torchs_own_count(net) -> None:  # type: ignore[no-untyped-def]
+    """Our closed-form MAC count against torch's FlopCounterMode over a real forward pass (2 FLOP a MAC)."""
+    batch = example_batch(net.config, 1)
+    with FlopCounterMode(display=False) as counter, torch.no_grad():
+        net.generate(batch)
+    counted = counter.get_total_flops()
+    assert 2 * forward_macs(net.config) == pytest.approx(counted, rel=0.02)
+    assert 0.30e9 < counted < 0.40e9  # about 0.34 GFLOP
+
+
+def test_bench_quick_reports_every_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--quick", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    for line in ("batch-1 generate", "batch-32 generate", "x eager", "online step", "sample assembly", "training"):
+        assert line in printed
+    result = json.loads(out.read_text())
+    assert set(result["inference"]["batch1"]) >= {"per-sample reference (eager)", "eager batched", "fp32/jit"}
+    assert result["training"]["32-true"]["samples_per_s"] > 0

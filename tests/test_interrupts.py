@@ -1,0 +1,66 @@
+"""Ctrl-C ends every long command with one line and exit status 130, and leaves nothing half-written; the cache
+follows file contents and code, not modification times."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from tridentnet.data.cache import cache_key
+from tridentnet.data.config import LoaderConfig
+from tridentnet.data.layout import find_splits
+from tridentnet.data.meta import DatasetMeta
+
+
+def _interrupt(args: list[str], ready, timeout: float = 120.0) -> subprocess.CompletedProcess:  # type: ignore[no-untyped-def]
+    """Run ``tridentnet ARGS``, send SIGINT once ``ready()`` holds, return the finished process."""
+    proc = subprocess.Popen([sys.executable, "-m", "tridentnet.cli", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "TQDM_DISABLE": "1"})
+    deadline = time.monotonic() + timeout
+    while not ready() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+def test_ctrl_c_in_training_is_one_line_and_130(fixture_dataset: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    last = run / "checkpoints" / "last.ckpt"
+    done = _interrupt(["train", "--data", str(fixture_dataset), "--out", str(run), "--epochs", "500",
+                       "--cache-dir", str(tmp_path / "cache"), "--accelerator", "cpu"], last.exists)
+    assert done.returncode == 130, done.stderr[-2000:]
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert lines[-1].startswith("tridentnet: interrupted") and "last.ckpt" in lines[-1]
+    assert "Traceback" not in done.stderr
+    assert last.exists()  # the last finished epoch, resumable
+
+
+def test_ctrl_c_in_generate_removes_the_output(tmp_path: Path) -> None:
+    out = tmp_path / "data"
+    done = _interrupt(["generate", "--map", "helsinki", "--out", str(out), "--samples", "4000", "--workers", "2"],
+                      lambda: (out / ".staging").exists())
+    assert done.returncode == 130, done.stderr[-2000:]
+    assert "Traceback" not in done.stderr and done.stderr.strip().splitlines()[-1] == "tridentnet: interrupted"
+    assert not out.exists()
+
+
+def test_cache_key_follows_contents_not_mtimes(fixture_dataset: Path, tmp_path: Path) -> None:
+    root = tmp_path / "copy"
+    shutil.copytree(fixture_dataset, root, copy_function=shutil.copy2)  # cp -p: mtimes kept
+    meta, config = DatasetMeta.load(root), LoaderConfig()
+    key = cache_key(find_splits(root)["test"], meta, config)
+    assert key == cache_key(find_splits(fixture_dataset)["test"], DatasetMeta.load(fixture_dataset), config)
+    graph = sorted((root / "test").glob("*/graphs/*.json"))[3]
+    stat = graph.stat()
+    text = graph.read_text()
+    edited = text.replace('"speed": ', '"speed":', 1).replace("}", " }", 1)  # the same size, other content
+    assert len(edited) == len(text) and edited != text
+    graph.write_text(edited)
+    os.utime(graph, ns=(stat.st_atime_ns, stat.st_mtime_ns))  # and its old mtime restored
+    assert cache_key(find_splits(root)["test"], meta, config) != key
