@@ -73,3 +73,19 @@ def test_bench_quick_reports_every_line(tmp_path: Path, capsys: pytest.CaptureFi
     result = json.loads(out.read_text())
     assert set(result["inference"]["batch1"]) >= {"per-sample reference (eager)", "eager batched", "fp32/jit"}
     assert result["training"]["32-true"]["samples_per_s"] > 0
+
+
+def test_evaluate_through_a_fast_path(fixture_dataset: Path, shared_cache: Path, tmp_path: Path) -> None:
+    """`evaluate --precision bf16 --backend jit` scores the same samples with the reduced-precision copy."""
+    from tridentnet.models.io import save_model
+    from tridentnet.training.evaluate import evaluate
+
+    torch.manual_seed(0)
+    path = tmp_path / "model.safetensors"
+    save_model(build_model(recipe_model("default")), path)
+    full = evaluate(path, fixture_dataset, cache_dir=shared_cache)
+    reduced = evaluate(path, fixture_dataset, cache_dir=shared_cache, precision="bf16", backend="jit")
+    assert reduced["inference"] == {"precision": "bf16", "backend": "jit"}
+    name = next(iter(full["results"]))
+    assert reduced["results"][name]["ade_full"] == pytest.approx(full["results"][name]["ade_full"], abs=0.1)
+    assert reduced["results"]["follow the plan"] == full["results"]["follow the plan"]

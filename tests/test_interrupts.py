@@ -64,3 +64,34 @@ def test_cache_key_follows_contents_not_mtimes(fixture_dataset: Path, tmp_path: 
     graph.write_text(edited)
     os.utime(graph, ns=(stat.st_atime_ns, stat.st_mtime_ns))  # and its old mtime restored
     assert cache_key(find_splits(root)["test"], meta, config) != key
+
+
+def _tree_digest(root: Path) -> dict[str, str]:
+    import hashlib
+
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_a_killed_generate_reruns_to_the_same_bytes(tmp_path: Path) -> None:
+    """SIGKILL (no clean-up at all) mid-way, then the same command again: the dataset a clean run writes."""
+    from tridentnet.osm.town import TownConfig, write_town
+
+    town = tmp_path / "town.osm"
+    write_town(town, TownConfig(blocks_x=3, blocks_y=3, seed=4))
+    args = ["generate", "--map", str(town), "--samples", "120", "--workers", "2", "--seed", "3"]
+    clean, killed = tmp_path / "clean", tmp_path / "killed"
+    run = [sys.executable, "-m", "tridentnet.cli"]
+    subprocess.run([*run, *args, "--out", str(clean)], check=True, capture_output=True)
+    proc = subprocess.Popen([*run, *args, "--out", str(killed)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.monotonic() + 60
+    while not (killed / ".staging").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the process and its workers, as an OOM killer or a power cut would
+    proc.wait()
+    assert (killed / ".generating").exists()
+    again = subprocess.run([*run, *args, "--out", str(killed)], capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr
+    assert "starting it again" in again.stderr
+    assert _tree_digest(killed) == _tree_digest(clean)

@@ -70,3 +70,27 @@ def test_a_run_carries_its_loader_config_and_provenance(fixture_dataset: Path, s
     assert hparams["provenance"]["version"] == __version__ and hparams["provenance"]["train_cache"].startswith("train-")
     report = evaluate(run / "model.safetensors", fixture_dataset, cache_dir=shared_cache)
     assert report["loader"]["spacing"] == 2.5
+
+
+def test_a_resumed_run_ends_bit_identical_to_an_uninterrupted_one(fixture_dataset: Path, shared_cache: Path,
+                                                                  tmp_path: Path) -> None:
+    """Shuffling and rotation augmentation draw from the global generators: their state travels in last.ckpt."""
+    from tridentnet.training.augment import AugmentConfig
+
+    def config(epochs: int) -> TrainConfig:
+        return TrainConfig(epochs=epochs, batch_size=8, accelerator="cpu", devices="1", limit_train_batches=3,
+                           limit_val_batches=1, seed=5)
+
+    model, augment = recipe_model("default"), AugmentConfig(rotation_deg=5.0)
+    train(fixture_dataset, tmp_path / "whole", model, OptimConfig(), config(2), cache_dir=shared_cache,
+          augment=augment)
+    with pytest.raises(RuntimeError, match="simulated crash"):  # killed at the start of its second epoch
+        train(fixture_dataset, tmp_path / "half", model, OptimConfig(), config(2), cache_dir=shared_cache,
+              augment=augment, extra_callbacks=[_Crash()])
+    torch.manual_seed(123)  # whatever happened in between
+    train(fixture_dataset, tmp_path / "resumed", model, OptimConfig(), config(2), cache_dir=shared_cache,
+          augment=augment, resume=tmp_path / "half" / "checkpoints" / "last.ckpt")
+    whole = torch.load(tmp_path / "whole" / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+    resumed = torch.load(tmp_path / "resumed" / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+    assert whole.keys() == resumed.keys()
+    assert all(torch.equal(whole[k], resumed[k]) for k in whole)

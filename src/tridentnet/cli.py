@@ -132,6 +132,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         augment = AugmentConfig(rotation_deg=args.rotate_deg)
     config = TrainConfig(
         epochs=args.epochs, batch_size=args.batch_size, seed=args.seed, checkpoint_every=args.checkpoint_every,
+        deterministic=args.deterministic,
         num_workers=args.num_workers, accelerator=args.accelerator, devices=args.devices,
         num_nodes=args.num_nodes, strategy=args.strategy, precision=args.precision,
         limit_train_batches=args.limit_train_batches, limit_val_batches=args.limit_val_batches,
@@ -156,7 +157,8 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     if args.device.startswith("mps") and not torch.backends.mps.is_available():
         raise TridentError(f"--device {args.device}: no Apple MPS device here (try --device cpu)")
     report = evaluate(Path(args.checkpoint), Path(args.data), split=args.split, batch_size=args.batch_size,
-                      device=args.device, cache_dir=Path(args.cache_dir) if args.cache_dir else None)
+                      device=args.device, cache_dir=Path(args.cache_dir) if args.cache_dir else None,
+                      precision=args.precision, backend=args.backend)
     print(format_report(report))
     if args.json:
         write_json(Path(args.json), report)
@@ -259,7 +261,15 @@ def cmd_generate(args: argparse.Namespace) -> None:
     from tridentnet.generate.generator import generate, preset_config
     from tridentnet.maps import resolve_map
 
-    _new_folder(Path(args.out))
+    from tridentnet.data.meta import INCOMPLETE_MARK
+
+    out = Path(args.out)
+    if (out / INCOMPLETE_MARK).is_file():  # our own killed run: start it again (same command, same bytes)
+        import shutil
+
+        print(f"{out}: an unfinished generation (killed?); starting it again", file=sys.stderr)
+        shutil.rmtree(out)
+    _new_folder(out)
     config = preset_config(args.preset, args.samples, args.seed, args.sample_every)
     meta = generate(resolve_map(args.map), Path(args.out), config, workers=args.workers)
     counts = ", ".join(f"{split} {c['samples']} samples in {c['drives']} drives" for split, c in meta["counts"].items())
@@ -450,7 +460,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=_positive_int, default=35)
     p.add_argument("--batch-size", type=_positive_int, default=32)
     p.add_argument("--lr", type=_positive_float, default=9e-4)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="fixes initialisation, shuffling and augmentation")
+    p.add_argument("--deterministic", action="store_true",
+                   help="deterministic kernels only (GPUs; CPU training is deterministic already)")
     p.add_argument("--checkpoint-every", type=_positive_int, default=5, help="epochs between checkpoints")
     p.add_argument("--resume", help="checkpoint to resume from (e.g. RUN/checkpoints/last.ckpt)")
     p.add_argument("--accelerator", default="auto", help="cpu, gpu, auto, ...")
@@ -498,6 +510,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=_positive_int, default=64)
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--cache-dir")
+    p.add_argument("--precision", choices=("fp32", "bf16", "int8"), default="fp32",
+                   help="inference precision of the model (tridentnet.runtime.fast)")
+    p.add_argument("--backend", choices=("eager", "jit", "compile", "autotune"), default="eager")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("predict", help="the modes and arg-max trajectory of one sample (JSON + its PNG)")

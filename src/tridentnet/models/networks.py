@@ -65,6 +65,11 @@ class SemanticEncoder(nn.Module):
         return self.encoder.embed(self.preprocess(semantic))
 
 
+def _float32(like: torch.Tensor) -> torch.autocast:
+    """A region where autocast is off: the CVAE's arithmetic stays float32 under bf16 mixed precision."""
+    return torch.autocast(device_type=like.device.type, enabled=False)
+
+
 class TrajectoryGenerator(nn.Module):
     """Semantic encoder + plan encoder + CVAE. Subclasses choose the plan encoder and its input."""
 
@@ -91,10 +96,21 @@ class TrajectoryGenerator(nn.Module):
         return plan
 
     def context(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """h_m (B, 128) from the batch's plan and semantic crop."""
-        h_plan = self.plan_encoder(self._plan(batch))
+        """h_m (B, 128) from the batch's plan and semantic crop.
+
+        Mixed precision stops here: the encoders (nearly all the arithmetic) may run in bfloat16 (under
+        autocast, or converted by tridentnet.runtime.fast), the CVAE always runs in float32 — its waypoints
+        are metres up to 30 m, which bfloat16's 8-bit mantissa would round to ~0.1 m (results/bench.md)."""
+        plan = self._plan(batch)
+        h_plan = self.plan_encoder(plan.to(self.plan_encoder_dtype))
         h_sem = self.semantic_encoder(batch["semantic"])
-        return self.cvae.context(h_plan, h_sem)
+        with _float32(h_sem):
+            return self.cvae.context(h_plan.float(), h_sem.float())
+
+    @property
+    def plan_encoder_dtype(self) -> torch.dtype:
+        """float32, or bfloat16 where it was converted (its buffers follow .to() as its weights do)."""
+        return next(b for b in self.plan_encoder.buffers() if b.is_floating_point()).dtype
 
     def decode(self, h_m: torch.Tensor) -> Modes:
         """The K modes in the ego frame."""
@@ -104,6 +120,10 @@ class TrajectoryGenerator(nn.Module):
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Training forward: loss and its terms; needs batch['target'] (B, H, 2)."""
         h_m = self.context(batch)
+        with _float32(h_m):
+            return self._loss(h_m, batch)
+
+    def _loss(self, h_m: torch.Tensor, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         modes = self.decode(h_m)
         # the posterior reads the target in the network's frame; the loss terms do not depend on the frame
         posterior = self.cvae.posterior_logits(h_m, self.sign * batch["target"])
@@ -121,8 +141,9 @@ class TrajectoryGenerator(nn.Module):
         return self.generate_from_context(h_m)
 
     def generate_from_context(self, h_m: torch.Tensor) -> Generation:
-        modes = self.decode(h_m)
-        probabilities = self.cvae.prior_logits(h_m).softmax(-1)  # (B, K)
+        with _float32(h_m):
+            modes = self.decode(h_m)
+            probabilities = self.cvae.prior_logits(h_m).softmax(-1)  # (B, K)
         best = probabilities.argmax(-1)  # (B,)
         _, k, h, _ = modes.means.shape
         index = best[:, None, None, None].expand(-1, 1, h, 2)  # (B, 1, H, 2)

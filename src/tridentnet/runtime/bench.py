@@ -124,7 +124,7 @@ def bench_training(config: ModelConfig, quick: bool, precision: str, cache: Spli
     """Samples per second of Adam steps at batch 32 with the loader's batched reads from a memory-mapped cache."""
     torch.manual_seed(0)
     net = build_model(config).train()
-    opt = torch.optim.Adam(net.parameters(), lr=1e-4)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-4, fused=True)  # as training.module configures it
     data = TrajectoryDataset(cache, config.variant)
     rng = np.random.default_rng(0)
     steps = 6 if quick else 30
@@ -215,7 +215,8 @@ def run_bench(*, quick: bool = False, device: str = "cpu", threads: int = 0,
     torch.manual_seed(0)
     net = build_model(config).eval().to(dev)
     paths = paths or ([("fp32", "jit"), ("bf16", "jit")] if quick else
-                      [("fp32", "jit"), ("fp32", "compile"), ("bf16", "jit"), ("bf16", "compile"), ("int8", "jit")])
+                      [("fp32", "jit"), ("fp32", "compile"), ("fp32", "autotune"), ("bf16", "compile"),
+                       ("bf16", "autotune"), ("int8", "jit")])
     if dev.type != "cpu":
         paths = [(p, b) for p, b in paths if p != "int8"]
     result: dict[str, Any] = {

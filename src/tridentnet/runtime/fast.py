@@ -3,8 +3,8 @@
 ``FastGenerator(net, precision=..., backend=...)`` is called like ``net.generate`` on (semantic, plan) and
 returns the same :class:`~tridentnet.models.Generation`, in float32:
 
-- precision ``fp32`` (the weights as trained), ``bf16`` (weights and activations in bfloat16: oneDNN runs the
-  convolutions and matrix products on AMX / AVX512-BF16 where the CPU has them) or ``int8`` (dynamic int8
+- precision ``fp32`` (the weights as trained), ``bf16`` (the encoders' weights and activations in bfloat16: oneDNN
+  runs the convolutions and matrix products on AMX / AVX512-BF16 where the CPU has them; the CVAE in float32) or ``int8`` (dynamic int8
   quantisation of the large Linear layers: encoders and fusion; activations quantised per call);
 - backend ``eager`` (plain PyTorch, inference mode), ``jit`` (a traced, frozen TorchScript graph) or
   ``compile`` (``torch.compile`` with Inductor and frozen weights; the first call compiles, ~10-30 s) or
@@ -33,12 +33,12 @@ BACKENDS = ("eager", "jit", "compile", "autotune")
 class _Generate(nn.Module):
     """(semantic, plan) -> (means, covariances, probabilities, trajectory), float32 out."""
 
-    def __init__(self, net: TrajectoryGenerator, dtype: torch.dtype) -> None:
+    def __init__(self, net: TrajectoryGenerator) -> None:
         super().__init__()
-        self.net, self.dtype = net, dtype
+        self.net = net
 
     def forward(self, semantic: torch.Tensor, plan: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        gen = self.net.generate_from_context(self.net.context({"semantic": semantic, "plan": plan.to(self.dtype)}))
+        gen = self.net.generate_from_context(self.net.context({"semantic": semantic, "plan": plan}))
         return gen.means.float(), gen.covariances.float(), gen.probabilities.float(), gen.trajectory.float()
 
 
@@ -56,9 +56,9 @@ class FastGenerator:
         work = copy.deepcopy(net).eval()
         for p in work.parameters():
             p.requires_grad_(False)
-        dtype = torch.float32
-        if precision == "bf16":
-            work, dtype = work.to(torch.bfloat16), torch.bfloat16
+        if precision == "bf16":  # the encoders; the CVAE stays float32 (TrajectoryGenerator.context)
+            work.semantic_encoder.to(torch.bfloat16)
+            work.plan_encoder.to(torch.bfloat16)
         elif precision == "int8":
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -66,7 +66,7 @@ class FastGenerator:
                 spec = {name: torch.ao.quantization.default_dynamic_qconfig for name, m in work.named_modules()
                         if isinstance(m, nn.Linear) and not name.startswith("cvae.") or name.startswith("cvae.fusion.")}
                 work = torch.ao.quantization.quantize_dynamic(work, spec, dtype=torch.qint8)
-        module = _Generate(work, dtype).eval()
+        module = _Generate(work).eval()
         self.module: nn.Module | torch.jit.ScriptModule
         if backend == "jit":
             with torch.no_grad(), warnings.catch_warnings():

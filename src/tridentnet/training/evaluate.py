@@ -32,11 +32,18 @@ BASELINES = ("follow the plan", "constant velocity")
 
 
 def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int = 64, device: str = "cpu",
-             cache_dir: Path | None = None, loader: LoaderConfig | None = None) -> dict[str, Any]:
+             cache_dir: Path | None = None, loader: LoaderConfig | None = None, precision: str = "fp32",
+             backend: str = "eager") -> dict[str, Any]:
     """The model, the two reference baselines and the ground truth itself (whose DAC is the ceiling) on a
     split: Table 1 and our metrics, drive-level 95 % bootstrap intervals, per-maneuver and per-junction
-    breakdowns, the wrong-side rate on turns, and how the model uses its modes."""
+    breakdowns, the wrong-side rate on turns, and how the model uses its modes. ``precision`` / ``backend``
+    run the model through a fast inference path (tridentnet.runtime.fast) instead of the eager float32 net."""
     module = load_checkpoint(checkpoint, device)
+    fast = None
+    if (precision, backend) != ("fp32", "eager"):
+        from tridentnet.runtime.fast import FastGenerator
+
+        fast = FastGenerator(module.net, precision=precision, backend=backend)
     config = module.model_config
     loader = loader_for(config, loader or module.loader_config)  # the targets the model was trained on
     cache = open_split(data, split, loader, cache_dir)
@@ -55,7 +62,7 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
     with torch.inference_mode():
         for batch in tqdm(loader_, desc=f"evaluate {split}", unit="batch", disable=None):
             batch = {k: v.to(device) for k, v in batch.items()}
-            gen = module.net.generate(batch)
+            gen = fast(batch["semantic"], batch["plan"]) if fast else module.net.generate(batch)
             target, semantic = batch["target"], batch["semantic"]
             predictions = {
                 config.name: gen.trajectory,
@@ -96,6 +103,7 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
         "recipe": config.recipe,
         "model": config.to_dict(),
         "loader": to_dict(loader),
+        "inference": {"precision": precision, "backend": backend},
         "results": results,
         "modes": {
             "entropy_mean": float(h.mean()), "entropy_std": float(h.std()),
@@ -110,12 +118,18 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
     }
 
 
+def _inference(report: dict[str, Any]) -> str:
+    run = report.get("inference", {"precision": "fp32", "backend": "eager"})
+    return "" if (run["precision"], run["backend"]) == ("fp32", "eager") else \
+        f"; inference {run['precision']}/{run['backend']}"
+
+
 def format_report(report: dict[str, Any]) -> str:
     """The printed form of an evaluation: tables, intervals, breakdowns and mode use."""
     results = report["results"]
     model = next(iter(results))
     lines = [f"{report['split']}: {report['samples']} samples in {report['drives']} drives of {report['data']}"
-             f" (recipe {report['recipe']})", format_table(results, PAPER_COLUMNS), "",
+             f" (recipe {report['recipe']}{_inference(report)})", format_table(results, PAPER_COLUMNS), "",
              format_table(results, OUR_COLUMNS), "", "95 % intervals (drive-level bootstrap) and wrong-side rate "
              f"on {report['turn_samples']} turns:"]
     for name, row in results.items():

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import json
 import logging
+import random
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import lightning as L
+import numpy as np
+import torch
 from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger, Logger
@@ -39,6 +42,7 @@ class TrainConfig:
     limit_train_batches: int | float = 1.0  # a batch count (int) or a fraction of the epoch (float)
     limit_val_batches: int | float = 1.0
     log_every_n_steps: int = 10
+    deterministic: bool = False  # torch.use_deterministic_algorithms: for GPUs (CPU training is deterministic)
 
 
 def _devices(value: str) -> int | str | list[int]:
@@ -64,6 +68,26 @@ def _loggers(out: Path) -> list[Logger]:
     return loggers
 
 
+class RandomState(L.Callback):
+    """Saves the global random generators (torch, NumPy, Python) in every checkpoint and restores them on
+    --resume, so the shuffling and augmentation of the epochs after a resume are those of an uninterrupted
+    run: resumed and uninterrupted runs end with the same weights, bit for bit (``tests/test_training.py``).
+    Plain lists and a uint8 tensor: loadable with ``weights_only=True``."""
+
+    def state_dict(self) -> dict[str, Any]:
+        kind, keys, pos, has_gauss, gauss = np.random.get_state()
+        version, internal, py_gauss = random.getstate()
+        return {"torch": torch.get_rng_state(), "numpy": [kind, keys.tolist(), pos, has_gauss, gauss],
+                "python": [version, list(internal), py_gauss]}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        torch.set_rng_state(state["torch"])
+        kind, keys, pos, has_gauss, gauss = state["numpy"]
+        np.random.set_state((kind, np.array(keys, dtype=np.uint32), pos, has_gauss, gauss))
+        version, internal, py_gauss = state["python"]
+        random.setstate((version, tuple(internal), py_gauss))
+
+
 class LastCheckpoint(ModelCheckpoint):
     """``last.ckpt`` with optimizer and loop state, rewritten at the end of every epoch, so a killed run loses at
     most one epoch (its own class: its own state key, even when --checkpoint-every is 1)."""
@@ -87,11 +111,11 @@ def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | N
         strategy=config.strategy,
         precision=config.precision,  # type: ignore[arg-type]
         logger=_loggers(out),
-        callbacks=[periodic, best, last, *(extra_callbacks or [])],
+        callbacks=[periodic, best, last, RandomState(), *(extra_callbacks or [])],
         limit_train_batches=config.limit_train_batches,
         limit_val_batches=config.limit_val_batches,
         log_every_n_steps=config.log_every_n_steps,
-        deterministic=False,
+        deterministic=config.deterministic,
     )
 
 
