@@ -61,3 +61,35 @@ def test_limit_batches_reads_counts_and_fractions(text: str, value: float) -> No
 
     got = _batches(text)
     assert got == value and type(got) is type(value)  # "1" is one batch, "1.0" the whole epoch
+
+
+def test_more_bad_inputs_are_one_line(tmp_path, capsys, fixture_dataset) -> None:  # type: ignore[no-untyped-def]
+    """Coordinates that are no coordinates, a town too large to build, a cache folder that is a file."""
+    from tridentnet.cli import main
+
+    for args in (["route", "--map", "helsinki", "--from", "nan,24.94", "--to", "60.17,24.95"],
+                 ["route", "--map", "helsinki", "--from", "91,0", "--to", "60.17,24.95"],
+                 ["route", "--map", "helsinki", "--from", "abc", "--to", "60.17,24.95"],
+                 ["town", "--out", str(tmp_path / "t.osm"), "--blocks", "100000"]):
+        try:
+            code = main(args)
+        except SystemExit as exit_:  # argparse's own errors
+            code = exit_.code
+        assert code == 2, args
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "Traceback" not in err, err
+    (tmp_path / "file").write_text("")
+    assert main(["show", str(fixture_dataset), "--split", "test", "--out", str(tmp_path / "s.png"),
+                 "--cache-dir", str(tmp_path / "file")]) == 2
+    assert "the cache folder is a file" in capsys.readouterr().err
+
+
+def test_absurd_lane_counts_are_clamped(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from tridentnet.osm.ingest import MAX_LANES, read_map
+
+    nodes = '<node id="1" lat="60.17" lon="24.94"/><node id="2" lat="60.171" lon="24.94"/>'
+    for value, lanes in (("1e9", MAX_LANES), ("inf", MAX_LANES), ("nan", 2), ("-3", 1), ("3", 3)):
+        path = tmp_path / f"lanes-{value}.osm"
+        path.write_text(f'<osm version="0.6">{nodes}<way id="5"><nd ref="1"/><nd ref="2"/>'
+                        f'<tag k="highway" v="residential"/><tag k="lanes" v="{value}"/></way></osm>')
+        assert read_map(path).ways[0].lanes == lanes, value

@@ -45,13 +45,23 @@ def test_fast_paths_match_the_eager_model(net, precision: str, backend: str, met
     assert all(p.dtype == torch.float32 for p in net.parameters())  # the original model is untouched
 
 
-def test_compiled_path_matches_the_eager_model(net) -> None:  # type: ignore[no-untyped-def]
-    fast = FastGenerator(net, precision="fp32", backend="compile")
+@pytest.mark.parametrize(("precision", "backend", "metres"), [("fp32", "compile", 1e-4), ("bf16", "autotune", 0.25)])
+def test_compiled_paths_match_the_eager_model(net, precision: str, backend: str,  # type: ignore[no-untyped-def]
+                                              metres: float) -> None:
+    """Waypoints tens of metres out, as a trained model's are (max-autotune once miscompiled the decoder by
+    25 m on a trained model while matching an untrained one's sub-metre outputs)."""
+    import copy
+
+    big = copy.deepcopy(net)
+    with torch.no_grad():
+        big.cvae.mean_head.weight.mul_(30.0)
+    fast = FastGenerator(big, precision=precision, backend=backend)
     batch = example_batch(net.config, 2)
     with torch.no_grad():
-        want = net.generate(batch)
+        want = big.generate(batch)
+    assert want.means.abs().max() > 5.0
     got = fast(batch["semantic"], batch["plan"])
-    np.testing.assert_allclose(got.means.numpy(), want.means.numpy(), atol=1e-4)
+    np.testing.assert_allclose(got.means.numpy(), want.means.numpy(), atol=metres)
 
 
 def test_forward_flops_agree_with_torchs_own_count(net) -> None:  # type: ignore[no-untyped-def]

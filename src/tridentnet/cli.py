@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import NoReturn
@@ -231,10 +232,26 @@ def cmd_map_info(args: argparse.Namespace) -> None:
 
 
 def _latlon_or_node(text: str) -> int | tuple[float, float]:
-    if "," in text:
-        lat, lon = (float(v) for v in text.split(",", 1))
-        return (lat, lon)
-    return int(text)
+    try:
+        if "," in text:
+            lat, lon = (float(v) for v in text.split(",", 1))
+            if math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180:
+                return (lat, lon)
+        else:
+            return int(text)
+    except ValueError:
+        pass
+    raise TridentError(f"expected lat,lon in degrees (-90..90, -180..180) or an OSM node id, got {text!r}")
+
+
+MAX_TOWN_BLOCKS = 40  # a 40 x 40 town is ~5 km across and takes seconds; beyond, a real OSM map is the tool
+
+
+def _town_blocks(text: str) -> int:
+    value = _positive_int(text)
+    if value > MAX_TOWN_BLOCKS:
+        raise argparse.ArgumentTypeError(f"at most {MAX_TOWN_BLOCKS} blocks a side, got {text}")
+    return value
 
 
 def cmd_route(args: argparse.Namespace) -> None:
@@ -258,10 +275,9 @@ def cmd_route(args: argparse.Namespace) -> None:
 
 
 def cmd_generate(args: argparse.Namespace) -> None:
+    from tridentnet.data.meta import INCOMPLETE_MARK
     from tridentnet.generate.generator import generate, preset_config
     from tridentnet.maps import resolve_map
-
-    from tridentnet.data.meta import INCOMPLETE_MARK
 
     out = Path(args.out)
     if (out / INCOMPLETE_MARK).is_file():  # our own killed run: start it again (same command, same bytes)
@@ -446,7 +462,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("town", help="write a generated town as OSM XML (stop signs, signals, crossings)")
     p.add_argument("--out", required=True)
-    p.add_argument("--blocks", type=_positive_int, default=6)
+    p.add_argument("--blocks", type=_town_blocks, default=6, help=f"blocks a side (1-{MAX_TOWN_BLOCKS})")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_town)
 

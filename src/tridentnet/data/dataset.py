@@ -123,7 +123,10 @@ def open_split(root: Path, split: str, config: LoaderConfig, cache_dir: Path | N
     if split not in splits:
         raise TridentError(f"{root}: no split '{split}' (found: {', '.join(sorted(splits))})")
     meta = DatasetMeta.load(Path(root))
-    path = build_cache(Path(root), split, splits[split], meta, config, cache_dir or default_cache_dir(), workers)
+    cache_dir = Path(cache_dir or default_cache_dir())
+    if cache_dir.exists() and not cache_dir.is_dir():
+        raise TridentError(f"{cache_dir}: the cache folder is a file; choose a folder (--cache-dir)")
+    path = build_cache(Path(root), split, splits[split], meta, config, cache_dir, workers)
     return SplitCache(path)
 
 

@@ -107,12 +107,18 @@ class RoadMap:
         return pts.min(0), pts.max(0)
 
 
+MAX_LANES = 8  # a lanes=* beyond this (1e9, inf: tagging errors) is read as this many
+
+
 def _lanes(tags: dict[str, str], highway: str) -> int:
     base = highway.removesuffix("_link")
     try:
-        return max(1, int(float(tags.get("lanes", "").split(";")[0])))
+        value = float(tags.get("lanes", "").split(";")[0])
+        if value == value:  # not NaN; inf and huge values are clamped
+            return int(min(max(1.0, value), MAX_LANES))
     except ValueError:
-        return 1 if highway.endswith("_link") else DEFAULT_LANES.get(base, 2)
+        pass
+    return 1 if highway.endswith("_link") else DEFAULT_LANES.get(base, 2)
 
 
 def _oneway(tags: dict[str, str], highway: str) -> int:

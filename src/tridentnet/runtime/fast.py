@@ -3,9 +3,9 @@
 ``FastGenerator(net, precision=..., backend=...)`` is called like ``net.generate`` on (semantic, plan) and
 returns the same :class:`~tridentnet.models.Generation`, in float32:
 
-- precision ``fp32`` (the weights as trained), ``bf16`` (the encoders' weights and activations in bfloat16: oneDNN
-  runs the convolutions and matrix products on AMX / AVX512-BF16 where the CPU has them; the CVAE in float32) or ``int8`` (dynamic int8
-  quantisation of the large Linear layers: encoders and fusion; activations quantised per call);
+- precision ``fp32`` (the weights as trained), ``bf16`` (the encoders' weights and activations in bfloat16:
+  oneDNN runs the convolutions and matrix products on AMX / AVX512-BF16 where the CPU has them; the CVAE in
+  float32) or ``int8`` (dynamic int8 quantisation of the large Linear layers: encoders and fusion; activations quantised per call);
 - backend ``eager`` (plain PyTorch, inference mode), ``jit`` (a traced, frozen TorchScript graph) or
   ``compile`` (``torch.compile`` with Inductor and frozen weights; the first call compiles, ~10-30 s) or
   ``autotune`` (the same with ``mode="max-autotune"``: Inductor times its own GEMM templates, AMX for bf16,
@@ -38,8 +38,25 @@ class _Generate(nn.Module):
         self.net = net
 
     def forward(self, semantic: torch.Tensor, plan: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        gen = self.net.generate_from_context(self.net.context({"semantic": semantic, "plan": plan}))
+        return self.decode(self.net.context({"semantic": semantic, "plan": plan}))
+
+    def decode(self, h_m: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        gen = self.net.generate_from_context(h_m)
         return gen.means.float(), gen.covariances.float(), gen.probabilities.float(), gen.trajectory.float()
+
+
+class _Context(nn.Module):
+    def __init__(self, net: TrajectoryGenerator) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, semantic: torch.Tensor, plan: torch.Tensor) -> torch.Tensor:
+        return self.net.context({"semantic": semantic, "plan": plan})
+
+
+class _Decode(_Generate):
+    def forward(self, h_m: torch.Tensor) -> tuple[torch.Tensor, ...]:  # type: ignore[override]
+        return self.decode(h_m)
 
 
 class FastGenerator:
@@ -74,11 +91,21 @@ class FastGenerator:
                 traced = torch.jit.trace(module, self._example(), check_trace=False)
                 self.module = torch.jit.freeze(traced)
         elif backend in ("compile", "autotune"):
+            import torch._dynamo.config as dynamo
             import torch._inductor.config as inductor
 
             inductor.freezing = True  # weights become constants: oneDNN prepacks them once
-            mode = "max-autotune" if backend == "autotune" else None  # autotune: times GEMM kernels, picks
-            self.module = torch.compile(module, dynamic=False, mode=mode)
+            # every FastGenerator and batch size compiles the same forward code once; past dynamo's default
+            # limit (8) a new one would silently run eager
+            dynamo.recompile_limit = max(dynamo.recompile_limit, 256)
+            dynamo.accumulated_recompile_limit = max(dynamo.accumulated_recompile_limit, 4096)
+            if backend == "compile":
+                self.module = torch.compile(module, dynamic=False)
+            else:  # max-autotune for the encoders only: its GEMM templates miscompiled the decoder's small
+                # products (waypoints off by up to 25 m on a trained model; results/bench.md)
+                context = torch.compile(_Context(work).eval(), dynamic=False, mode="max-autotune")
+                decode = torch.compile(_Decode(work).eval(), dynamic=False)
+                self.module = lambda semantic, plan: decode(context(semantic, plan))
         else:
             self.module = module
 
