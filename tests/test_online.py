@@ -110,3 +110,18 @@ def test_replay_command(drives: tuple[Path, Path], model_file: Path, tmp_path: P
     assert out.stat().st_size > 1000
     assert main([*args[:-2], "--segment", "test/nope"]) == 2
     assert "no such segment" in capsys.readouterr().err
+
+
+def test_replay_a_new_drive_between_two_points(drives: tuple[Path, Path], model_file: Path, tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    town, _ = drives
+    road_map = read_map(town)
+    ids = sorted(road_map.xy)
+    args = ["replay", "--map", str(town), "--checkpoint", str(model_file), "--from", str(ids[0]), "--to",
+            str(ids[len(ids) // 2]), "--json", str(tmp_path / "r.json")]
+    assert main(args) == 0
+    assert "p99" in capsys.readouterr().out
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["frames"] > 20 and report["scores"]["samples"] > 0
+    assert main(["replay", "--map", str(town), "--checkpoint", str(model_file)]) == 2
+    assert "give --data" in capsys.readouterr().err

@@ -363,29 +363,39 @@ def cmd_replay(args: argparse.Namespace) -> None:
     import tridentnet
     from tridentnet.maps import resolve_map
     from tridentnet.osm.ingest import read_map
-    from tridentnet.runtime.replay import frame_strip, replay
+    from tridentnet.runtime.replay import frame_strip, replay, replay_route
 
     for flag in ("out", "json"):
         if getattr(args, flag):
             _new_file(Path(getattr(args, flag)), f"--{flag}")
-    model = tridentnet.load(args.checkpoint)
+    if bool(args.data) == bool(args.start):
+        raise TridentError("replay: give --data DIR --segment SPLIT/NAME (a recorded drive) or --from A --to B "
+                           "(a new drive)")
+    if args.data and not args.segment or args.start and not args.to:
+        raise TridentError("replay: --data needs --segment, and --from needs --to")
+    model = tridentnet.load(args.checkpoint, backend=args.backend, precision=args.precision)
     road_map = read_map(resolve_map(args.map))
-    result = replay(model, road_map, Path(args.data), args.segment, realtime=args.realtime,
-                    cache_dir=Path(args.cache_dir) if args.cache_dir else None)
+    if args.data:
+        result = replay(model, road_map, Path(args.data), args.segment, realtime=args.realtime,
+                        cache_dir=Path(args.cache_dir) if args.cache_dir else None)
+    else:
+        result = replay_route(model, road_map, _latlon_or_node(args.start), _latlon_or_node(args.to),
+                              seed=args.seed, realtime=args.realtime)
     ms = result["latencies"] * 1e3
     p50, p99, worst = np.percentile(ms, 50), np.percentile(ms, 99), ms.max()
     scores = result["scores"]
-    print(f"replay {args.segment}: {len(ms)} frames, step latency p50 {p50:.2f} ms, p99 {p99:.2f} ms, "
+    print(f"replay {result['segment']}: {len(ms)} frames, step latency p50 {p50:.2f} ms, p99 {p99:.2f} ms, "
           f"max {worst:.2f} ms ({model.config.name}, {torch_threads()} threads)")
     if scores.get("samples"):
-        equal = 100 * scores["crops_equal_to_dataset"]
+        equal = (f"; crops equal to the dataset's: {100 * scores['crops_equal_to_dataset']:.0f} %"
+                 if "crops_equal_to_dataset" in scores else "")
         print(f"  online on its {scores['samples']} samples: ADE {scores['ade_full']:.3f} m, "
-              f"FDE {scores['fde']:.3f} m, DAC {scores['dac_full']:.3f}; crops equal to the dataset's: {equal:.0f} %")
+              f"FDE {scores['fde']:.3f} m, DAC {scores['dac_full']:.3f}{equal}")
     if args.out:
         frame_strip(result, model.config.resolution, Path(args.out))
         print(f"  frames: {args.out}")
     if args.json:
-        report = {"segment": args.segment, "frames": len(ms), "latency_ms": {"p50": p50, "p99": p99, "max": worst},
+        report = {"segment": result["segment"], "frames": len(ms), "latency_ms": {"p50": p50, "p99": p99, "max": worst},
                   "scores": scores}
         Path(args.json).write_text(json.dumps(report, indent=2))
 
@@ -542,11 +552,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.set_defaults(func=cmd_import_weights)
 
-    p = sub.add_parser("replay", help="drive a generated segment again through the online generator (10 Hz)")
+    p = sub.add_parser("replay", help="a recorded or new drive through the online generator (10 Hz)")
     p.add_argument("--map", required=True, help="the OSM map the dataset was generated from (or: helsinki)")
     p.add_argument("--checkpoint", required=True)
-    p.add_argument("--data", required=True)
-    p.add_argument("--segment", required=True, help="SPLIT/NAME, e.g. test/0003")
+    p.add_argument("--data", help="a generated dataset: replay one of its drives")
+    p.add_argument("--segment", help="SPLIT/NAME, e.g. test/0003")
+    p.add_argument("--from", dest="start", help="or a new drive: start lat,lon (or node id)")
+    p.add_argument("--to", help="and destination lat,lon (or node id)")
+    p.add_argument("--seed", type=int, default=0, help="of the new drive's world and simulation")
+    p.add_argument("--backend", choices=("eager", "jit", "compile", "autotune"), default="eager")
+    p.add_argument("--precision", choices=("fp32", "bf16", "int8"), default="fp32")
     p.add_argument("--realtime", action="store_true", help="hold the drive's own 10 Hz instead of full speed")
     p.add_argument("--out", help="a PNG strip of frames with the predicted modes")
     p.add_argument("--json", help="also write latency and scores to this JSON file")

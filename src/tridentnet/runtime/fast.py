@@ -5,7 +5,8 @@ returns the same :class:`~tridentnet.models.Generation`, in float32:
 
 - precision ``fp32`` (the weights as trained), ``bf16`` (the encoders' weights and activations in bfloat16:
   oneDNN runs the convolutions and matrix products on AMX / AVX512-BF16 where the CPU has them; the CVAE in
-  float32) or ``int8`` (dynamic int8 quantisation of the large Linear layers: encoders and fusion; activations quantised per call);
+  float32) or ``int8`` (dynamic int8 quantisation of the large Linear layers, encoders and fusion; activations
+  quantised per call);
 - backend ``eager`` (plain PyTorch, inference mode), ``jit`` (a traced, frozen TorchScript graph) or
   ``compile`` (``torch.compile`` with Inductor and frozen weights; the first call compiles, ~10-30 s) or
   ``autotune`` (the same with ``mode="max-autotune"``: Inductor times its own GEMM templates, AMX for bf16,

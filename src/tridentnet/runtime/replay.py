@@ -1,4 +1,5 @@
-"""``tridentnet replay``: a generated drive driven again through the online generator, frame by frame.
+"""``tridentnet replay``: a generated drive driven again through the online generator, frame by frame, or a
+new drive between two points of a map (``replay_route``).
 
 The dataset's meta.json names the map (checked by its sha256) and the world the generator rendered; the
 segment's ``route.json`` the route. Each frame's true pose, GPS fix and IMU heading go into
@@ -77,6 +78,24 @@ def read_frames(segment: Path, road_map: RoadMap) -> tuple[Route, list[Frame]]:
     return route, frames
 
 
+def _drive(online: OnlineGenerator, frames: list[Frame], label: str, realtime: bool, progress: bool,
+           ) -> tuple[dict[int, Any], np.ndarray]:
+    """Every frame through ``online.step`` (after one warm-up step): steps by frame number, latencies (s)."""
+    online.step(frames[0].pose, frames[0].gps, frames[0].imu_heading, frames[0].time)  # warm-up
+    online.s = None
+    steps, latencies = {}, []
+    clock = time.perf_counter()
+    for frame in tqdm(frames, desc=f"replay {label}", unit="frame", disable=not progress):
+        if realtime:  # hold the drive's own rate
+            wait = frame.time - frames[0].time - (time.perf_counter() - clock)
+            if wait > 0:
+                time.sleep(wait)
+        out = online.step(frame.pose, frame.gps, frame.imu_heading, frame.time)
+        latencies.append(out.latency_s)
+        steps[frame.j] = out
+    return steps, np.array(latencies)
+
+
 def replay(model: Model, road_map: RoadMap, data: Path, segment: str, *, realtime: bool = False,
            cache_dir: Path | None = None, progress: bool = True) -> dict[str, Any]:
     """Drive ``<data>/<split>/<segment>`` (``segment`` = "split/name") through the online generator."""
@@ -88,38 +107,66 @@ def replay(model: Model, road_map: RoadMap, data: Path, segment: str, *, realtim
     world, sample_config = dataset_world(meta, road_map)
     route, frames = read_frames(folder, road_map)
     online = OnlineGenerator(model, road_map, world, route=route, config=OnlineConfig(sample=sample_config))
-    online.step(frames[0].pose, frames[0].gps, frames[0].imu_heading, frames[0].time)  # warm-up
-    online.s = None
-    steps, latencies = {}, []
-    clock = time.perf_counter()
-    for frame in tqdm(frames, desc=f"replay {segment}", unit="frame", disable=not progress):
-        if realtime:  # hold the drive's own rate
-            wait = frame.time - frames[0].time - (time.perf_counter() - clock)
-            if wait > 0:
-                time.sleep(wait)
-        out = online.step(frame.pose, frame.gps, frame.imu_heading, frame.time)
-        latencies.append(out.latency_s)
-        steps[frame.j] = out
-    return {"segment": segment, "frames": frames, "steps": steps, "latencies": np.array(latencies),
+    steps, latencies = _drive(online, frames, segment, realtime, progress)
+    return {"segment": segment, "frames": frames, "steps": steps, "latencies": latencies,
             "scores": _score(steps, data, split, name, model, cache_dir)}
 
 
+def replay_route(model: Model, road_map: RoadMap, start: int | tuple[float, float],
+                 goal: int | tuple[float, float], *, seed: int = 0, realtime: bool = False,
+                 progress: bool = True) -> dict[str, Any]:
+    """A new drive from ``start`` to ``goal``: the simulator drives the route in the map's generated world (the
+    generator's default world config), and every frame goes through the online generator; the ground truth is
+    the drive's own future, built by the loader's function from its localisation poses."""
+    from tridentnet.data.targets import segment_targets
+    from tridentnet.drive.config import DriveConfig
+    from tridentnet.drive.simulator import simulate
+    from tridentnet.osm.planner import Planner
+
+    world = build_world(road_map, WorldConfig(seed=seed))
+    route = Planner(road_map).route(start, goal)
+    if len(route.nodes) < 2:
+        raise TridentError("start and destination are the same road node; choose points further apart")
+    drive = simulate(road_map, world, route, DriveConfig(), seed=seed)
+    frames = [Frame(j=i, pose=np.array([*drive.position[i], drive.heading[i]]), gps=drive.gps[i],
+                    imu_heading=float(drive.imu_heading[i]), time=float(drive.time[i]))
+              for i in range(len(drive.time))]
+    online = OnlineGenerator(model, road_map, world, route=route)
+    steps, latencies = _drive(online, frames, f"{route.length:.0f} m route", realtime, progress)
+    loader = LoaderConfig(horizon=model.config.cvae.horizon)
+    targets, ok, _ = segment_targets(drive.localisation[:, :2], drive.localisation[:, 2], loader.horizon,
+                                     loader.spacing, loader.densify)
+    rows = [i for i in range(len(frames)) if ok[i] and drive.speed[i] > loader.min_speed]
+    scores = _scores([steps[i] for i in rows], targets[rows], model)
+    return {"segment": f"route of {route.length:.0f} m", "frames": frames, "steps": steps, "latencies": latencies,
+            "scores": scores}
+
+
+def _scores(steps: list, targets: np.ndarray, model: Model) -> dict[str, Any]:
+    """ADE / FDE / DAC (on each step's own crop) of the online arg-max trajectories against ``targets``."""
+    if not steps:
+        return {"samples": 0}
+    pred = torch.from_numpy(np.stack([s.prediction.trajectory for s in steps])).float()
+    semantic = torch.from_numpy(np.stack([s.sample.semantic for s in steps]))
+    errors = displacement_errors(pred, torch.from_numpy(np.asarray(targets)).float())
+    dac_full, _ = drivable_area_compliance(pred, semantic, model.config.resolution)
+    return {"samples": len(steps), "ade_full": float(errors["ade_full"].mean()), "fde": float(errors["fde"].mean()),
+            "dac_full": float(dac_full.float().mean())}
+
+
 def _score(steps: dict, data: Path, split: str, name: str, model: Model, cache_dir: Path | None) -> dict[str, Any]:
-    """ADE / FDE / DAC of the online predictions on the segment's samples, against the loader's ground truth."""
+    """The online predictions on the segment's samples, against the loader's ground truth; and whether each
+    step's crop is the dataset's."""
     cache = open_split(data, split, LoaderConfig(horizon=model.config.cvae.horizon), cache_dir)
     seg_index = cache.info["segments"].index(name)
     rows = [i for i, s in enumerate(cache.info["segment"]) if s == seg_index]
     if not rows:
         return {"samples": 0}
-    pred = torch.from_numpy(np.stack([steps[cache.info["sample"][r]].prediction.trajectory for r in rows]))
-    target = torch.from_numpy(np.ascontiguousarray(cache.arrays["target"][rows]))
-    semantic = torch.from_numpy(np.ascontiguousarray(cache.arrays["semantic"][rows]))
-    errors = displacement_errors(pred.float(), target.float())
-    dac_full, _ = drivable_area_compliance(pred.float(), semantic, model.config.resolution)
-    same_crop = np.mean([np.array_equal(steps[cache.info["sample"][r]].sample.semantic, cache.arrays["semantic"][r])
-                         for r in rows])
-    return {"samples": len(rows), "ade_full": float(errors["ade_full"].mean()), "fde": float(errors["fde"].mean()),
-            "dac_full": float(dac_full.float().mean()), "crops_equal_to_dataset": float(same_crop)}
+    chosen = [steps[cache.info["sample"][r]] for r in rows]
+    scores = _scores(chosen, cache.arrays["target"][rows], model)
+    scores["crops_equal_to_dataset"] = float(np.mean([np.array_equal(s.sample.semantic, cache.arrays["semantic"][r])
+                                                      for s, r in zip(chosen, rows, strict=True)]))
+    return scores
 
 
 def frame_strip(result: dict[str, Any], resolution: float, out: Path, count: int = 6) -> None:
