@@ -18,6 +18,20 @@ def fixture_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
+@pytest.fixture(scope="session")
+def model_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An untrained default TridentNetV2-STPF (seed 0) as model.safetensors."""
+    import torch
+
+    from tridentnet.models import ModelConfig, build_model
+    from tridentnet.models.io import save_model
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("model") / "model.safetensors"
+    save_model(build_model(ModelConfig()), path)
+    return path
+
+
 @pytest.fixture()
 def cache_dir(tmp_path: Path) -> Path:
     return tmp_path / "cache"

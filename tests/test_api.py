@@ -34,14 +34,6 @@ def authors_pth(tmp_path_factory: pytest.TempPathFactory, vector: dict[str, np.n
     return path
 
 
-@pytest.fixture(scope="module")
-def model_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("model") / "model.safetensors"
-    save_model(build_model(ModelConfig()), path)
-    return path
-
-
 def _sample_json(root: Path, split: str, segment: str, j: int) -> Path:
     return root / split / segment / "graphs" / f"{j}.json"
 

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 import tridentnet
 from tridentnet.cli import main
@@ -16,8 +15,6 @@ from tridentnet.data.layout import read_semantic
 from tridentnet.data.meta import DatasetMeta
 from tridentnet.data.plan import plan_from_graph
 from tridentnet.generate.generator import generate, preset_config
-from tridentnet.models import ModelConfig, build_model
-from tridentnet.models.io import save_model
 from tridentnet.osm.ingest import read_map
 from tridentnet.osm.town import TownConfig, write_town
 from tridentnet.runtime.online import OnlineConfig, OnlineGenerator, SemanticRaster
@@ -33,14 +30,6 @@ def drives(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     config = dataclasses.replace(config, samples={"train": 30, "test": 30})
     generate(town, folder / "data", config, workers=1)
     return town, folder / "data"
-
-
-@pytest.fixture(scope="module")
-def model_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("m") / "model.safetensors"
-    save_model(build_model(ModelConfig()), path)
-    return path
 
 
 def test_online_steps_rebuild_the_dataset_samples(drives: tuple[Path, Path], model_file: Path) -> None:

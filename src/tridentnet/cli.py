@@ -54,12 +54,15 @@ def _batches(text: str) -> int | float:
 PRECISIONS = ("64-true", "32-true", "16-mixed", "bf16-mixed", "16-true", "bf16-true", "64", "32", "16", "bf16")
 
 
-def _new_file(path: Path, what: str) -> None:
-    """A file we are about to write: its folder must exist, and it must not be a folder itself."""
+def _new_file(path: Path, what: str, overwrite: bool = True) -> None:
+    """A file we are about to write: its folder must exist, and it must not be a folder itself (nor exist at
+    all, unless ``overwrite``)."""
     if path.is_dir():
         raise TridentError(f"{path}: is a folder; {what} needs a file name")
     if not path.parent.is_dir():
         raise TridentError(f"{path.parent}: no such folder for {what}")
+    if not overwrite and path.exists():
+        raise TridentError(f"{path}: exists; choose a new file (nothing was overwritten)")
 
 
 def _new_folder(path: Path) -> None:
@@ -296,9 +299,7 @@ def cmd_town(args: argparse.Namespace) -> None:
     from tridentnet.osm.town import TownConfig, write_town
 
     out = Path(args.out)
-    _new_file(out, "town --out")
-    if out.exists():
-        raise TridentError(f"{out}: exists; choose a new file (nothing was overwritten)")
+    _new_file(out, "town --out", overwrite=False)
     summary = write_town(out, TownConfig(blocks_x=args.blocks, blocks_y=args.blocks, seed=args.seed))
     print(f"wrote {out}: " + ", ".join(f"{v} {k}" for k, v in summary.items()))
 
@@ -333,9 +334,7 @@ def cmd_import_weights(args: argparse.Namespace) -> None:
     from tridentnet.models.reference import import_reference
 
     out = Path(args.out)
-    _new_file(out, "--out")
-    if out.exists():
-        raise TridentError(f"{out}: exists; choose a new file name")
+    _new_file(out, "--out", overwrite=False)
     model = import_reference(args.weights)
     save_model(model, out)
     print(f"{args.weights}: the authors' {model.config.name} imported into {out} (recipe reference, "

@@ -13,6 +13,25 @@ from tridentnet.models.config import ModelConfig
 from tridentnet.models.networks import TrajectoryGenerator, build_model
 
 
+def load_tensors_file(path: str | Path, what: str) -> object:
+    """``torch.load`` of a .ckpt / .pth with ``weights_only=True``: torch's restricted unpickler builds tensors,
+    containers and plain values only, so a crafted pickle is refused instead of executed. ``what`` names the
+    kind of file in the errors."""
+    import pickle
+
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise TridentError(f"{path}: no such {what}")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        raise TridentError(f"{path}: refused: the file holds objects other than weights (not loaded)") from err
+    except Exception as err:  # noqa: BLE001 - any unreadable file is the user's to fix
+        raise TridentError(f"{path}: not a readable {what} ({type(err).__name__})") from err
+
+
 def save_model(model: TrajectoryGenerator, path: str | Path, loader: dict | None = None) -> None:
     """Weights, their config, the package version and (when given) the loader config that built the
     training targets, in one safetensors file (written beside, then renamed)."""

@@ -4,13 +4,13 @@ and the import of their published ``state_dict`` into a model that takes our inp
 from __future__ import annotations
 
 import dataclasses
-import pickle
 from pathlib import Path
 
 import torch
 
 from tridentnet import TridentError
 from tridentnet.models.config import ModelConfig
+from tridentnet.models.io import load_tensors_file
 from tridentnet.models.networks import TrajectoryGenerator, build_model
 from tridentnet.models.recipes import recipe_model
 
@@ -70,14 +70,7 @@ def read_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
     holds anything but tensors and plain containers is refused, never run). Accepts the bare dict or one
     nested under ``state_dict`` / ``model``; a DDP ``module.`` prefix is dropped."""
     path = Path(path)
-    if not path.is_file():
-        raise TridentError(f"{path}: no such weights file")
-    try:
-        raw = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as err:
-        raise TridentError(f"{path}: refused: the file holds objects other than weights (not loaded)") from err
-    except Exception as err:  # noqa: BLE001 - any unreadable file is the user's to fix
-        raise TridentError(f"{path}: not a readable PyTorch weights file ({type(err).__name__})") from err
+    raw = load_tensors_file(path, "PyTorch weights file")
     for key in ("state_dict", "model"):
         if isinstance(raw, dict) and isinstance(raw.get(key), dict):
             raw = raw[key]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import pickle
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -16,7 +15,7 @@ from tridentnet.config import from_dict, to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.metrics import TrajectoryMetrics
 from tridentnet.models import ModelConfig, TrajectoryGenerator, build_model
-from tridentnet.models.io import load_model, read_loader_config
+from tridentnet.models.io import load_model, load_tensors_file, read_loader_config
 from tridentnet.training.augment import AugmentConfig, augment_batch
 
 CHECKPOINT_KIND = "tridentnet"
@@ -103,14 +102,7 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     only, so a crafted pickle is refused instead of executed. Our own checkpoints hold nothing else.
     """
     path = Path(path)
-    if not path.is_file():
-        raise TridentError(f"{path}: no such checkpoint")
-    try:
-        raw = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as err:
-        raise TridentError(f"{path}: refused: the file holds objects other than weights (not loaded)") from err
-    except Exception as err:  # noqa: BLE001 - any unreadable file is the user's to fix
-        raise TridentError(f"{path}: not a readable checkpoint ({type(err).__name__})") from err
+    raw = load_tensors_file(path, "checkpoint")
     hparams = raw.get("hyper_parameters", {}) if isinstance(raw, dict) else {}
     if hparams.get("kind") != CHECKPOINT_KIND or "state_dict" not in raw:
         raise TridentError(f"{path}: not a tridentnet checkpoint")
