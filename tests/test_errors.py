@@ -93,3 +93,27 @@ def test_absurd_lane_counts_are_clamped(tmp_path) -> None:  # type: ignore[no-un
         path.write_text(f'<osm version="0.6">{nodes}<way id="5"><nd ref="1"/><nd ref="2"/>'
                         f'<tag k="highway" v="residential"/><tag k="lanes" v="{value}"/></way></osm>')
         assert read_map(path).ways[0].lanes == lanes, value
+
+
+def test_a_model_file_whose_weights_do_not_match_its_config(tmp_path, capsys, model_file) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save_file
+
+    from tridentnet.cli import main
+
+    with safe_open(str(model_file), framework="pt") as f:
+        meta = f.metadata()
+    tensors = load_file(str(model_file))
+    del tensors["cvae.prior.weight"]
+    short = tmp_path / "short.safetensors"
+    save_file(tensors, str(short), metadata=meta)
+    other = tmp_path / "other.safetensors"
+    config = json.loads(meta["tridentnet_config"])
+    config["cvae"]["modes"] = 6
+    save_file(load_file(str(model_file)), str(other), metadata={**meta, "tridentnet_config": json.dumps(config)})
+    for path in (short, other):
+        assert main(["export", str(path), "--out", str(tmp_path / "m.onnx")]) == 2
+        err = capsys.readouterr().err
+        assert "do not match the model its config describes" in err and err.count("\n") == 1, err

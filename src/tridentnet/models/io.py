@@ -65,6 +65,13 @@ def load_model(path: str | Path) -> TrajectoryGenerator:
         raise TridentError(f"{path}: not a readable safetensors file ({err})") from err
     if "tridentnet_config" not in meta:
         raise TridentError(f"{path}: no tridentnet config in its metadata")
-    model = build_model(ModelConfig.from_dict(json.loads(meta["tridentnet_config"])))
-    model.load_state_dict(tensors)
+    try:
+        model = build_model(ModelConfig.from_dict(json.loads(meta["tridentnet_config"])))
+    except (json.JSONDecodeError, TypeError) as err:
+        raise TridentError(f"{path}: its tridentnet config is not readable ({err})") from err
+    try:
+        model.load_state_dict(tensors)
+    except RuntimeError as err:  # missing, unexpected or wrongly shaped tensors
+        first = str(err).splitlines()[1].strip() if len(str(err).splitlines()) > 1 else str(err)
+        raise TridentError(f"{path}: its weights do not match the model its config describes ({first})") from err
     return model.eval()
