@@ -95,3 +95,19 @@ def test_a_killed_generate_reruns_to_the_same_bytes(tmp_path: Path) -> None:
     assert again.returncode == 0, again.stderr
     assert "starting it again" in again.stderr
     assert _tree_digest(killed) == _tree_digest(clean)
+
+
+def test_two_processes_building_one_cache_at_once(fixture_dataset: Path, tmp_path: Path) -> None:
+    """Both finish, and one complete cache is left (each builds in its own temporary folder and renames it into
+    place; the second rename finds the first's and keeps it)."""
+    cache = tmp_path / "cache"
+    run = [sys.executable, "-m", "tridentnet.cli", "show", str(fixture_dataset), "--split", "test",
+           "--cache-dir", str(cache)]
+    procs = [subprocess.Popen([*run, "--out", str(tmp_path / f"{i}.png")], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for i in range(2)]
+    results = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [err for _, err in results]
+    folders = sorted(p.name for p in cache.iterdir())
+    assert len(folders) == 1 and folders[0].startswith("test-"), folders
+    assert (cache / folders[0] / "info.json").exists()
+    assert (tmp_path / "0.png").read_bytes() == (tmp_path / "1.png").read_bytes()
