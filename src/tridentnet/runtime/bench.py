@@ -163,16 +163,14 @@ def bench_assembly(cache: SplitCache, variant: str, quick: bool) -> dict[str, fl
     """Samples per second of batch assembly (crop + plan graph + targets) from the cache, on one core."""
     data = TrajectoryDataset(cache, variant)
     rng = np.random.default_rng(1)
+    threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         times = _timed(lambda: data.__getitems__(rng.choice(len(data), 32, replace=False).tolist()),
                        10 if quick else 100)
     finally:
-        torch.set_num_threads(THREADS[0])
+        torch.set_num_threads(threads)
     return {"samples_per_s_per_core": 32 / statistics.median(times)}
-
-
-THREADS = [1]
 
 
 def bench_online(net: TrajectoryGenerator, quick: bool, backend: str, precision: str) -> dict[str, float]:
@@ -209,7 +207,6 @@ def run_bench(*, quick: bool = False, device: str = "cpu", threads: int = 0,
               paths: list[tuple[str, str]] | None = None) -> dict[str, Any]:
     if threads:
         torch.set_num_threads(threads)
-    THREADS[0] = torch.get_num_threads()
     dev = torch.device(device)
     config = recipe_model("default")
     torch.manual_seed(0)

@@ -26,6 +26,7 @@ from torch import nn
 
 from tridentnet import TridentError
 from tridentnet.models import Generation, TrajectoryGenerator
+from tridentnet.runtime.export import example_inputs
 
 PRECISIONS = ("fp32", "bf16", "int8")
 BACKENDS = ("eager", "jit", "compile", "autotune")
@@ -89,7 +90,7 @@ class FastGenerator:
         if backend == "jit":
             with torch.no_grad(), warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                traced = torch.jit.trace(module, self._example(), check_trace=False)
+                traced = torch.jit.trace(module, example_inputs(net, batch=1), check_trace=False)
                 self.module = torch.jit.freeze(traced)
         elif backend in ("compile", "autotune"):
             import torch._dynamo.config as dynamo
@@ -109,10 +110,6 @@ class FastGenerator:
                 self.module = lambda semantic, plan: decode(context(semantic, plan))
         else:
             self.module = module
-
-    def _example(self) -> tuple[torch.Tensor, torch.Tensor]:
-        size, nodes = self.config.crop_size, self.config.graph.nodes
-        return torch.zeros(1, size, size, dtype=torch.uint8), torch.zeros(1, nodes, 3)
 
     def __call__(self, semantic: torch.Tensor, plan: torch.Tensor) -> Generation:
         """semantic (B, S, S) uint8 class ids, plan (B, P + F, 3) float32 -> the modes, as ``net.generate``."""

@@ -158,13 +158,10 @@ class SemanticRaster:
     resolution: float
 
     def crop(self, position: np.ndarray, yaw: float, size: int = 400, resolution: float | None = None) -> np.ndarray:
-        import cv2
+        from tridentnet.world.render import crop_raster
 
-        from tridentnet.frames import crop_affine
-
-        matrix = crop_affine(position, yaw, size, resolution or self.resolution, self.origin, self.resolution)
-        return cv2.warpAffine(self.raster, matrix, (size, size), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return crop_raster(self.raster, self.origin, self.resolution, position, yaw, size,
+                           resolution or self.resolution)
 
     @classmethod
     def read(cls, png: str | Path, world_file: str | Path | None = None, channel_order: str = "RGB") -> SemanticRaster:
@@ -182,9 +179,12 @@ class SemanticRaster:
             raise TridentError(f"{wld}: expected six numbers (A, D, B, E, C, F)") from err
         if abs(b) > 1e-9 or abs(d) > 1e-9 or a <= 0 or not math.isclose(-e, a, rel_tol=1e-6):
             raise TridentError(f"{wld}: only north-up rasters with square pixels are supported")
-        Image.MAX_IMAGE_PIXELS = 2_000_000_000
-        with Image.open(png) as image:
-            ids, foreign = classify_colours(np.asarray(image.convert("RGB")), channel_order)
+        limit, Image.MAX_IMAGE_PIXELS = Image.MAX_IMAGE_PIXELS, 2_000_000_000  # a city map is a large image
+        try:
+            with Image.open(png) as image:
+                ids, foreign = classify_colours(np.asarray(image.convert("RGB")), channel_order)
+        finally:
+            Image.MAX_IMAGE_PIXELS = limit
         if foreign > 0.02:
             raise TridentError(f"{png}: {100 * foreign:.0f} % of its pixels are no class colour")
         return cls(raster=ids, origin=np.array([c - a / 2, f + a / 2]), resolution=a)

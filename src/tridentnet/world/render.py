@@ -62,11 +62,18 @@ class World:
         return out
 
     def crop(self, position: np.ndarray, yaw: float, size: int = 400, resolution: float | None = None) -> np.ndarray:
-        """Ego-centric class-id crop (size, size) at a pose: one nearest-neighbour affine warp."""
-        matrix = crop_affine(position, yaw, size, resolution or self.config.resolution, self.origin,
-                             self.config.resolution)
-        return cv2.warpAffine(self.raster, matrix, (size, size), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        """Ego-centric class-id crop (size, size) at a pose."""
+        return crop_raster(self.raster, self.origin, self.config.resolution, position, yaw, size,
+                           resolution or self.config.resolution)
+
+
+def crop_raster(raster: np.ndarray, origin: np.ndarray, raster_resolution: float, position: np.ndarray, yaw: float,
+                size: int, resolution: float) -> np.ndarray:
+    """Ego-centric class-id crop (size, size) of a north-up raster whose top-left corner is ``origin``: one
+    nearest-neighbour affine warp (outside the raster: unknown)."""
+    matrix = crop_affine(position, yaw, size, resolution, origin, raster_resolution)
+    return cv2.warpAffine(raster, matrix, (size, size), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
 def _densify_edges(points: np.ndarray, step: float) -> np.ndarray:
