@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -88,9 +89,12 @@ def test_import_refuses_what_is_not_their_weights(authors_pth: Path, tmp_path: P
     torch.save({**weights, "map_encoder.fc_merged1.weight": torch.zeros(3, 3)}, wrong)
     for path, message in ((hostile, "refused"), (short, "missing"), (wrong, "shape"),
                           (tmp_path / "none.pth", "no such")):
-        assert main(["import-weights", str(path), "--out", str(tmp_path / "x.safetensors")]) == 2
+        with warnings.catch_warnings(record=True) as caught:  # a warning would be a second line on stderr
+            warnings.simplefilter("always")
+            assert main(["import-weights", str(path), "--out", str(tmp_path / "x.safetensors")]) == 2
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1, err
+        assert not caught, [str(w.message) for w in caught]
     assert not Path("/tmp/tridentnet-pwned").exists() and not (tmp_path / "x.safetensors").exists()
 
 

@@ -204,3 +204,38 @@ def test_wrong_side_rate_counts_turns_only() -> None:
     labels = np.array(["left_turn", "sharp_left_turn", "right_turn", "lane_following", "left_turn"])
     rate, n = wrong_side_rate(pred_y, gt_y, labels)  # the lane following and the 0.5 m "turn" do not count
     assert n == 3 and rate == pytest.approx(1 / 3)
+
+
+def test_metrics_on_a_device_without_float64_compute_in_float32_and_sum_in_float64_on_the_cpu(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Apple's MPS has no float64: there per-sample values are float32 and the sums float64 on the CPU. The device
+    is simulated by declaring the CPU float64-less; the means must match the float64 path."""
+    from tridentnet.metrics import TrajectoryMetrics
+    from tridentnet.models.baselines import follow_plan
+
+    rng = np.random.default_rng(7)
+    means, cov, probs, gt = (torch.from_numpy(a).float() for a in random_modes(rng, 40, 12, 10))
+    pred = means[:, 0]
+    semantic = torch.from_numpy(rng.integers(0, 6, (40, 400, 400)).astype(np.uint8))
+    want = TrajectoryMetrics(0.2)
+    want.update(pred, gt, semantic, means, cov, probs)
+    want_values = want.compute()
+    plan_xy, flags = torch.from_numpy(rng.normal(0, 10, (4, 40, 2))).float(), torch.ones(4, 40, dtype=torch.uint8)
+    want_plan = follow_plan(plan_xy, flags, 20)
+
+    for module in ("tridentnet.devices", "tridentnet.metrics.functional", "tridentnet.metrics.classes"):
+        monkeypatch.setattr(f"{module}.has_float64", lambda device: False)
+    assert displacement_errors(pred, gt)["ade_full"].dtype == torch.float32  # nothing float64 on the device
+    assert min_k_errors(means, probs, gt, 3)["min_ade"].dtype == torch.float32
+    assert mixture_nll(means, cov, probs, gt).dtype == torch.float32
+    assert follow_plan(plan_xy, flags, 20).dtype == torch.float32
+    torch.testing.assert_close(follow_plan(plan_xy, flags, 20), want_plan.float(), rtol=0, atol=1e-4)
+    got = TrajectoryMetrics(0.2).to("cpu")  # a move onto such a device leaves the float64 states on the CPU
+    for start in range(0, 40, 16):
+        part = slice(start, start + 16)
+        got.update(pred[part], gt[part], semantic[part], means[part], cov[part], probs[part])
+    assert got.displacement.ade_full.dtype == torch.float64 and got.displacement.ade_full.device.type == "cpu"
+    got_values = got.compute()
+    assert got_values.keys() == want_values.keys()
+    for key, value in want_values.items():
+        assert got_values[key] == pytest.approx(value, rel=1e-5, abs=1e-5), key

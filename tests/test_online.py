@@ -101,6 +101,19 @@ def test_replay_command(drives: tuple[Path, Path], model_file: Path, tmp_path: P
     assert "no such segment" in capsys.readouterr().err
 
 
+def test_replay_on_a_geotiff_of_the_dataset_world_gives_the_dataset_crops(
+        drives: tuple[Path, Path], model_file: Path, tmp_path: Path) -> None:
+    pytest.importorskip("rasterio")
+    town, data = drives
+    segment = sorted((data / "test").iterdir())[0].name
+    assert main(["map", "semantic", str(town), "--data", str(data), "--out", str(tmp_path / "world.tif")]) == 0
+    args = ["replay", "--map", str(town), "--checkpoint", str(model_file), "--data", str(data), "--segment",
+            f"test/{segment}", "--semantic", str(tmp_path / "world.tif"), "--json", str(tmp_path / "r.json"),
+            "--cache-dir", str(tmp_path / "cache")]
+    assert main(args) == 0
+    assert json.loads((tmp_path / "r.json").read_text())["scores"]["crops_equal_to_dataset"] == 1.0
+
+
 def test_replay_a_new_drive_between_two_points(drives: tuple[Path, Path], model_file: Path, tmp_path: Path,
                                                capsys: pytest.CaptureFixture[str]) -> None:
     town, _ = drives

@@ -217,6 +217,44 @@ def cmd_show(args: argparse.Namespace) -> None:
     print(f"wrote {out}")
 
 
+def cmd_map_semantic(args: argparse.Namespace) -> None:
+    from tridentnet.maps import ODBL_NOTICE, resolve_map
+    from tridentnet.osm.ingest import read_map
+    from tridentnet.world.config import WorldConfig
+    from tridentnet.world.raster import GEOTIFF_SUFFIXES, SemanticRaster
+    from tridentnet.world.render import build_world
+
+    out = Path(args.out)
+    _new_file(out, "--out")
+    geotiff = out.suffix.lower() in GEOTIFF_SUFFIXES
+    if not geotiff and out.suffix.lower() != ".png":
+        raise TridentError(f"{out}: write a .tif (GeoTIFF) or a .png (with its .pgw world file)")
+    road_map = read_map(resolve_map(args.map))
+    if args.data:
+        from tridentnet.data.meta import DatasetMeta
+        from tridentnet.runtime.replay import dataset_world
+
+        world = dataset_world(DatasetMeta.load(Path(args.data)), road_map)[0]
+    else:
+        world = build_world(road_map, WorldConfig(seed=args.seed))
+    raster = SemanticRaster(world.raster, world.origin, world.config.resolution)
+    part = out.with_name(out.name + ".part" + out.suffix)  # renamed into place once complete
+    try:
+        if geotiff:
+            raster.write_geotiff(part, road_map.frame, notice=ODBL_NOTICE)
+        else:
+            raster.write(part)
+            part.with_suffix(".pgw").replace(out.with_suffix(".pgw"))
+        part.replace(out)
+    finally:
+        part.unlink(missing_ok=True)
+        part.with_suffix(".pgw").unlink(missing_ok=True)
+    h, w = world.raster.shape
+    print(f"{out}: {w} x {h} px at {world.config.resolution} m/px, "
+          f"{'GeoTIFF in the map frame (' + road_map.frame.proj4 + ')' if geotiff else 'PNG + .pgw (map frame)'}\n"
+          f"  {ODBL_NOTICE.replace('This dataset', 'This raster')} Keep this attribution with the file.")
+
+
 def cmd_map_info(args: argparse.Namespace) -> None:
     from tridentnet.maps import resolve_map
     from tridentnet.osm.ingest import map_summary, read_map
@@ -363,6 +401,7 @@ def cmd_replay(args: argparse.Namespace) -> None:
     from tridentnet.maps import resolve_map
     from tridentnet.osm.ingest import read_map
     from tridentnet.runtime.replay import frame_strip, replay, replay_route
+    from tridentnet.world.raster import read_semantic_map
 
     for flag in ("out", "json"):
         if getattr(args, flag):
@@ -374,12 +413,13 @@ def cmd_replay(args: argparse.Namespace) -> None:
         raise TridentError("replay: --data needs --segment, and --from needs --to")
     model = tridentnet.load(args.checkpoint, backend=args.backend, precision=args.precision)
     road_map = read_map(resolve_map(args.map))
+    semantic = read_semantic_map(args.semantic, road_map.frame) if args.semantic else None
     if args.data:
         result = replay(model, road_map, Path(args.data), args.segment, realtime=args.realtime,
-                        cache_dir=Path(args.cache_dir) if args.cache_dir else None)
+                        cache_dir=Path(args.cache_dir) if args.cache_dir else None, semantic=semantic)
     else:
         result = replay_route(model, road_map, _latlon_or_node(args.start), _latlon_or_node(args.to),
-                              seed=args.seed, realtime=args.realtime)
+                              seed=args.seed, realtime=args.realtime, semantic=semantic)
     ms = result["latencies"] * 1e3
     p50, p99, worst = np.percentile(ms, 50), np.percentile(ms, 99), ms.max()
     scores = result["scores"]
@@ -450,6 +490,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("map", help="an .osm/.osm.bz2/.osm.pbf file, or 'helsinki' (embedded)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_map_info)
+    p = msub.add_parser("semantic", help="the generated world's semantic map as a GeoTIFF or a PNG + world file")
+    p.add_argument("map", help="an .osm/.osm.bz2/.osm.pbf file, or 'helsinki' (embedded)")
+    p.add_argument("--out", required=True, help="FILE.tif (GeoTIFF, class ids + colour map) or FILE.png (+ .pgw)")
+    p.add_argument("--seed", type=int, default=0, help="the world's seed (the generator's default world config)")
+    p.add_argument("--data", help="or: the world of this generated dataset (its recorded world config)")
+    p.set_defaults(func=cmd_map_semantic)
 
     p = sub.add_parser("route", help="shortest drivable route between two points (lat,lon or node id)")
     p.add_argument("--map", default="helsinki")
@@ -565,6 +611,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="a PNG strip of frames with the predicted modes")
     p.add_argument("--json", help="also write latency and scores to this JSON file")
     p.add_argument("--cache-dir")
+    p.add_argument("--semantic", help="the semantic map to crop from: a GeoTIFF (any CRS) or a PNG + .pgw "
+                   "(default: the drive's generated world)")
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("bench", help="inference, training, loading and online speed on this machine")

@@ -13,6 +13,8 @@ from typing import TypeVar, overload
 import numpy as np
 import torch
 
+from tridentnet.devices import wide
+
 ArrayT = TypeVar("ArrayT", np.ndarray, torch.Tensor)
 
 
@@ -58,13 +60,14 @@ def ego_to_pixel(xy: np.ndarray, size: int, resolution: float) -> tuple[np.ndarr
 @overload
 def ego_to_pixel(xy: torch.Tensor, size: int, resolution: float) -> tuple[torch.Tensor, torch.Tensor]: ...
 def ego_to_pixel(xy, size, resolution):  # type: ignore[no-untyped-def]
-    """Pixel (row, col) of ego points ``xy`` (..., 2) in an S x S crop; computed in float64.
+    """Pixel (row, col) of ego points ``xy`` (..., 2) in an S x S crop; computed in float64 (a torch tensor on a
+    device without float64: float32).
 
     Rows/cols outside [0, S) mean the point is outside the crop (see :func:`inside_crop`).
     """
     half = size / 2.0
     if isinstance(xy, torch.Tensor):
-        xy64 = xy.to(torch.float64)
+        xy64 = wide(xy)
         rows = torch.floor(half - xy64[..., 0] / resolution).long()
         cols = torch.floor(half - xy64[..., 1] / resolution).long()
         return rows, cols

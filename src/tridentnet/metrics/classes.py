@@ -1,4 +1,7 @@
-"""torchmetrics classes over :mod:`tridentnet.metrics.functional`; states are float64 sums (DDP: summed)."""
+"""torchmetrics classes over :mod:`tridentnet.metrics.functional`; states are float64 sums (DDP: summed).
+
+The states follow the module's device, except onto one without float64 (Apple's MPS): there they stay on the
+CPU, and each batch's per-sample values are summed there in float64, so the means are as exact as on a CPU."""
 
 from __future__ import annotations
 
@@ -8,6 +11,7 @@ import torch
 from torch import nn
 from torchmetrics import Metric
 
+from tridentnet.devices import has_float64
 from tridentnet.metrics.functional import (
     displacement_errors,
     drivable_area_compliance,
@@ -33,9 +37,16 @@ class _SumMetric(Metric):
             self.add_state(name, default=_zero(), dist_reduce_fx="sum")
         self.add_state("count", default=_zero(), dist_reduce_fx="sum")
 
+    def _apply(self, fn, exclude_state=()):  # type: ignore[no-untyped-def, override]
+        """As torchmetrics moves states with the module, but never onto a device without float64."""
+        target = fn(torch.zeros(1, device=self.device)).device
+        keep = tuple(self.names) + ("count",) if not has_float64(target) else ()
+        return super()._apply(fn, exclude_state=(*exclude_state, *keep))
+
     def _accumulate(self, values: dict[str, torch.Tensor]) -> None:
         for name in self.names:
-            setattr(self, name, getattr(self, name) + values[name].double().sum())
+            state = getattr(self, name)
+            setattr(self, name, state + values[name].to(state.device).double().sum())
         self.count = self.count + next(iter(values.values())).numel()
 
     def compute(self) -> dict[str, torch.Tensor]:
@@ -85,7 +96,7 @@ class MultiModalErrors(_SumMetric):
             errors = min_k_errors(means, probabilities, gt, min(k, means.shape[1]))
             values[f"min_ade_{k}"] = errors["min_ade"]
             values[f"min_fde_{k}"] = errors["min_fde"]
-            values[f"miss_rate_{k}"] = (errors["min_fde"] > self.miss_threshold).double()
+            values[f"miss_rate_{k}"] = (errors["min_fde"] > self.miss_threshold).to(errors["min_fde"].dtype)
         self._accumulate(values)
 
 

@@ -1,4 +1,5 @@
-"""Pure, batched metric functions (DESIGN §5). Every function returns per-sample values in float64.
+"""Pure, batched metric functions (DESIGN §5). Every function returns per-sample values in float64, or in
+float32 on a device that has no float64 (Apple's MPS; ``devices.wide``); the metric classes sum them in float64.
 
 Shapes: B samples, K modes, H waypoints; trajectories are in metres in the ego frame.
 """
@@ -9,6 +10,7 @@ import math
 
 import torch
 
+from tridentnet.devices import has_float64, wide
 from tridentnet.frames import ego_to_pixel, inside_crop
 from tridentnet.models.cvae import gaussian_log_prob
 from tridentnet.semantic import NON_COMPLIANT
@@ -27,7 +29,7 @@ def _check_trajectories(pred: torch.Tensor, gt: torch.Tensor) -> None:
 def displacement_errors(pred: torch.Tensor, gt: torch.Tensor) -> dict[str, torch.Tensor]:
     """Per-sample ade_full, ade_half, fde, mde (B,) of pred, gt (B, H, 2)."""
     _check_trajectories(pred, gt)
-    dist = (pred.double() - gt.double()).norm(dim=-1)  # (B, H)
+    dist = (wide(pred) - wide(gt)).norm(dim=-1)  # (B, H)
     half = half_horizon(dist.shape[1])
     return {
         "ade_full": dist.mean(-1),
@@ -70,8 +72,8 @@ def min_k_errors(
 ) -> dict[str, torch.Tensor]:
     """minADE_k and minFDE_k (B,) over the k most likely modes; means (B, K, H, 2), probabilities (B, K)."""
     order = modes_by_probability(probabilities)[:, :k]  # (B, k)
-    chosen = means.double().gather(1, order[..., None, None].expand(-1, -1, *means.shape[2:]))  # (B, k, H, 2)
-    dist = (chosen - gt.double()[:, None]).norm(dim=-1)  # (B, k, H)
+    chosen = wide(means).gather(1, order[..., None, None].expand(-1, -1, *means.shape[2:]))  # (B, k, H, 2)
+    dist = (chosen - wide(gt)[:, None]).norm(dim=-1)  # (B, k, H)
     return {"min_ade": dist.mean(-1).amin(-1), "min_fde": dist[..., -1].amin(-1)}
 
 
@@ -80,6 +82,7 @@ def mixture_nll(
 ) -> torch.Tensor:
     """-log p(y | m) (B,) of the whole trajectory under the K-mode mixture, nats:
     -logsumexp_z [log p(z | m) + sum_t log N(y_t; mu_zt, Sigma_zt)]."""
-    log_n = gaussian_log_prob(gt.double()[:, None], means.double(), covariances.double())  # (B, K, H)
-    log_p = probabilities.double().clamp_min(1e-300).log()  # (B, K)
+    log_n = gaussian_log_prob(wide(gt)[:, None], wide(means), wide(covariances))  # (B, K, H)
+    tiny = 1e-300 if has_float64(probabilities.device) else 1e-38
+    log_p = wide(probabilities).clamp_min(tiny).log()  # (B, K)
     return -torch.logsumexp(log_p + log_n.sum(-1), dim=-1)

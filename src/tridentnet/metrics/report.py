@@ -24,14 +24,14 @@ def per_sample(pred: torch.Tensor, gt: torch.Tensor, semantic: torch.Tensor,
     dac, _ = drivable_area_compliance(pred, semantic, resolution)
     out = {k: torch.where(finite, errors[k], torch.full_like(errors[k], math.inf)).cpu().numpy()
            for k in ("ade_full", "fde", "mde")}
-    out["dac_full"] = (dac & finite).double().cpu().numpy()
-    out["final_y"] = pred[:, -1, 1].double().cpu().numpy()  # lateral end point, for the wrong-side rate
+    out["dac_full"] = (dac & finite).cpu().double().numpy()
+    out["final_y"] = pred[:, -1, 1].cpu().double().numpy()  # lateral end point, for the wrong-side rate
     return out
 
 
 def entropy(probabilities: torch.Tensor) -> np.ndarray:
     """Entropy (nats) of each sample's mode distribution (B, K) -> (B,)."""
-    p = probabilities.double().clamp_min(1e-300)
+    p = probabilities.cpu().double().clamp_min(1e-300)
     return (-(p * p.log()).sum(-1)).cpu().numpy()
 
 

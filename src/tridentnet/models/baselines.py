@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 
 from tridentnet.data.plan import PRESENT
+from tridentnet.devices import wide
 
 
 def _arc_waypoints(horizon: int, spacing: float, like: torch.Tensor) -> torch.Tensor:
@@ -25,7 +26,7 @@ def follow_plan(plan_xy: torch.Tensor, plan_flags: torch.Tensor, traversed: int,
                 spacing: float = 3.0) -> torch.Tensor:
     """Drive the planned nodes: the polyline ego -> planned nodes resampled every ``spacing`` metres, extended
     straight past its last node. plan_xy (B, P + F, 2), plan_flags (B, P + F). Returns (B, H, 2)."""
-    xy = plan_xy[:, traversed:].double()  # (B, F, 2)
+    xy = wide(plan_xy[:, traversed:])  # (B, F, 2) float64 where the device has it
     present = (plan_flags[:, traversed:].long() & PRESENT) > 0  # (B, F)
     batch = xy.shape[0]
     # empty slots repeat the last present node (or the ego): zero-length pieces of the polyline

@@ -18,6 +18,7 @@ def load_tensors_file(path: str | Path, what: str) -> object:
     containers and plain values only, so a crafted pickle is refused instead of executed. ``what`` names the
     kind of file in the errors."""
     import pickle
+    import warnings
 
     import torch
 
@@ -25,7 +26,9 @@ def load_tensors_file(path: str | Path, what: str) -> object:
     if not path.is_file():
         raise TridentError(f"{path}: no such {what}")
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch warns of pickle protocols it did not write: noise beside our line
+            warnings.filterwarnings("ignore", message="Detected pickle protocol", category=UserWarning)
+            return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as err:
         raise TridentError(f"{path}: refused: the file holds objects other than weights (not loaded)") from err
     except Exception as err:  # noqa: BLE001 - any unreadable file is the user's to fix

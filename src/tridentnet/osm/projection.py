@@ -17,6 +17,13 @@ class LocalFrame:
     lat0: float
     lon0: float
 
+    @property
+    def proj4(self) -> str:
+        """This frame as a PROJ string (an equirectangular projection on the same sphere): the CRS in which a
+        GeoTIFF is reprojected onto the map (``world.raster``); it agrees with ``to_xy`` to 1e-9 m."""
+        return (f"+proj=eqc +lat_ts={self.lat0!r} +lat_0={self.lat0!r} +lon_0={self.lon0!r} +x_0=0 +y_0=0 "
+                f"+R={EARTH_RADIUS!r} +units=m +no_defs")
+
     def to_xy(self, lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
         """(..., 2) east, north metres of lat/lon degrees."""
         lat, lon = np.asarray(lat, np.float64), np.asarray(lon, np.float64)

@@ -11,10 +11,8 @@ back in the ego frame (x forward, y left) and in the map frame.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -27,6 +25,7 @@ from tridentnet.frames import ego_to_map
 from tridentnet.generate.samples import SampleConfig, plan_graph, plan_nodes
 from tridentnet.osm.ingest import RoadMap
 from tridentnet.osm.planner import Planner, Route
+from tridentnet.world.raster import SemanticRaster  # noqa: F401  (re-exported: the README's import)
 
 
 class SemanticSource(Protocol):
@@ -144,57 +143,3 @@ class OnlineGenerator:
                           latency_s=time.perf_counter() - start)
 
 
-@dataclass
-class SemanticRaster:
-    """A georeferenced class-id raster, north up: the semantic map a robot localises in.
-
-    ``origin`` is the map-frame (x, y) of the top-left corner, ``resolution`` metres per pixel; read one from a
-    semantic-colour PNG and its world file (``.pgw``/``.wld``: six lines A, D, B, E, C, F with C, F the centre of
-    the top-left pixel, in the map's local frame) with :meth:`read`.
-    """
-
-    raster: np.ndarray  # (H, W) uint8 class ids
-    origin: np.ndarray  # (x0, y1)
-    resolution: float
-
-    def crop(self, position: np.ndarray, yaw: float, size: int = 400, resolution: float | None = None) -> np.ndarray:
-        from tridentnet.world.render import crop_raster
-
-        return crop_raster(self.raster, self.origin, self.resolution, position, yaw, size,
-                           resolution or self.resolution)
-
-    @classmethod
-    def read(cls, png: str | Path, world_file: str | Path | None = None, channel_order: str = "RGB") -> SemanticRaster:
-        from PIL import Image
-
-        from tridentnet.semantic import classify_colours
-
-        png = Path(png)
-        wld = Path(world_file) if world_file else png.with_suffix(".pgw")
-        if not wld.is_file():
-            raise TridentError(f"{png}: no world file {wld} (six lines: A, D, B, E, C, F)")
-        try:
-            a, d, b, e, c, f = (float(v) for v in wld.read_text().split())
-        except ValueError as err:
-            raise TridentError(f"{wld}: expected six numbers (A, D, B, E, C, F)") from err
-        if abs(b) > 1e-9 or abs(d) > 1e-9 or a <= 0 or not math.isclose(-e, a, rel_tol=1e-6):
-            raise TridentError(f"{wld}: only north-up rasters with square pixels are supported")
-        limit, Image.MAX_IMAGE_PIXELS = Image.MAX_IMAGE_PIXELS, 2_000_000_000  # a city map is a large image
-        try:
-            with Image.open(png) as image:
-                ids, foreign = classify_colours(np.asarray(image.convert("RGB")), channel_order)
-        finally:
-            Image.MAX_IMAGE_PIXELS = limit
-        if foreign > 0.02:
-            raise TridentError(f"{png}: {100 * foreign:.0f} % of its pixels are no class colour")
-        return cls(raster=ids, origin=np.array([c - a / 2, f + a / 2]), resolution=a)
-
-    def write(self, png: str | Path) -> None:
-        """The raster as a class-colour PNG with its ``.pgw`` world file beside it."""
-        from tridentnet.semantic import save_indexed_png
-
-        png = Path(png)
-        save_indexed_png(png, self.raster)
-        r = self.resolution
-        png.with_suffix(".pgw").write_text("\n".join(repr(float(v)) for v in (
-            r, 0.0, 0.0, -r, self.origin[0] + r / 2, self.origin[1] - r / 2)) + "\n")

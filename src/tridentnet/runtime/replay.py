@@ -29,7 +29,7 @@ from tridentnet.generate.samples import ROUTE_FILE, SampleConfig
 from tridentnet.metrics.functional import displacement_errors, drivable_area_compliance
 from tridentnet.osm.ingest import RoadMap
 from tridentnet.osm.planner import Route
-from tridentnet.runtime.online import OnlineConfig, OnlineGenerator
+from tridentnet.runtime.online import OnlineConfig, OnlineGenerator, SemanticSource
 from tridentnet.world.config import WorldConfig
 from tridentnet.world.render import World, build_world
 
@@ -97,8 +97,10 @@ def _drive(online: OnlineGenerator, frames: list[Frame], label: str, realtime: b
 
 
 def replay(model: Model, road_map: RoadMap, data: Path, segment: str, *, realtime: bool = False,
-           cache_dir: Path | None = None, progress: bool = True) -> dict[str, Any]:
-    """Drive ``<data>/<split>/<segment>`` (``segment`` = "split/name") through the online generator."""
+           cache_dir: Path | None = None, progress: bool = True,
+           semantic: SemanticSource | None = None) -> dict[str, Any]:
+    """Drive ``<data>/<split>/<segment>`` (``segment`` = "split/name") through the online generator; its crops
+    come from ``semantic`` (e.g. a GeoTIFF, ``world.raster``) where given, else from the dataset's own world."""
     split, _, name = segment.partition("/")
     folder = data / split / name
     if not name or not (folder / "graphs").is_dir():
@@ -106,7 +108,8 @@ def replay(model: Model, road_map: RoadMap, data: Path, segment: str, *, realtim
     meta = DatasetMeta.load(data)
     world, sample_config = dataset_world(meta, road_map)
     route, frames = read_frames(folder, road_map)
-    online = OnlineGenerator(model, road_map, world, route=route, config=OnlineConfig(sample=sample_config))
+    online = OnlineGenerator(model, road_map, semantic or world, route=route,
+                             config=OnlineConfig(sample=sample_config))
     steps, latencies = _drive(online, frames, segment, realtime, progress)
     return {"segment": segment, "frames": frames, "steps": steps, "latencies": latencies,
             "scores": _score(steps, data, split, name, model, cache_dir)}
@@ -114,7 +117,7 @@ def replay(model: Model, road_map: RoadMap, data: Path, segment: str, *, realtim
 
 def replay_route(model: Model, road_map: RoadMap, start: int | tuple[float, float],
                  goal: int | tuple[float, float], *, seed: int = 0, realtime: bool = False,
-                 progress: bool = True) -> dict[str, Any]:
+                 progress: bool = True, semantic: SemanticSource | None = None) -> dict[str, Any]:
     """A new drive from ``start`` to ``goal``: the simulator drives the route in the map's generated world (the
     generator's default world config), and every frame goes through the online generator; the ground truth is
     the drive's own future, built by the loader's function from its localisation poses."""
@@ -131,7 +134,7 @@ def replay_route(model: Model, road_map: RoadMap, start: int | tuple[float, floa
     frames = [Frame(j=i, pose=np.array([*drive.position[i], drive.heading[i]]), gps=drive.gps[i],
                     imu_heading=float(drive.imu_heading[i]), time=float(drive.time[i]))
               for i in range(len(drive.time))]
-    online = OnlineGenerator(model, road_map, world, route=route)
+    online = OnlineGenerator(model, road_map, semantic or world, route=route)
     steps, latencies = _drive(online, frames, f"{route.length:.0f} m route", realtime, progress)
     loader = LoaderConfig(horizon=model.config.cvae.horizon)
     targets, ok, _ = segment_targets(drive.localisation[:, :2], drive.localisation[:, 2], loader.horizon,

@@ -1,0 +1,174 @@
+"""A georeferenced semantic map read from disk: the class-id raster a robot localises in, online.
+
+Two formats:
+
+- a class-colour PNG with a world file (``.pgw``/``.wld``) in the map's local frame (:meth:`SemanticRaster.read`);
+- a GeoTIFF in any CRS (:meth:`SemanticRaster.read_geotiff`, needs ``rasterio``: ``pip install 'tridentnet[geo]'``),
+  class ids in one band or class colours in three, reprojected once, nearest-neighbour, onto a north-up grid of
+  the map's local frame (``LocalFrame.proj4``). After loading, a crop is one affine warp, as for a generated world.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tridentnet import TridentError
+from tridentnet.osm.projection import LocalFrame
+from tridentnet.semantic import PALETTE
+
+NUM_CLASSES = len(PALETTE)
+
+GEOTIFF_SUFFIXES = (".tif", ".tiff", ".gtif")
+
+
+def _rasterio() -> Any:
+    try:
+        import rasterio
+        import rasterio.warp
+    except ImportError as err:
+        raise TridentError("reading or writing GeoTIFF needs rasterio: pip install 'tridentnet[geo]'") from err
+    return rasterio
+
+
+@dataclass
+class SemanticRaster:
+    """A north-up class-id raster in the map's local frame.
+
+    ``origin`` is the map-frame (x, y) of the top-left corner, ``resolution`` metres per pixel.
+    """
+
+    raster: np.ndarray  # (H, W) uint8 class ids
+    origin: np.ndarray  # (x0, y1)
+    resolution: float
+
+    def crop(self, position: np.ndarray, yaw: float, size: int = 400, resolution: float | None = None) -> np.ndarray:
+        from tridentnet.world.render import crop_raster
+
+        return crop_raster(self.raster, self.origin, self.resolution, position, yaw, size,
+                           resolution or self.resolution)
+
+    @classmethod
+    def read(cls, png: str | Path, world_file: str | Path | None = None, channel_order: str = "RGB") -> SemanticRaster:
+        """A class-colour PNG and its world file (six lines A, D, B, E, C, F; C, F the centre of the top-left
+        pixel, in the map's local frame)."""
+        from PIL import Image
+
+        from tridentnet.semantic import classify_colours
+
+        png = Path(png)
+        wld = Path(world_file) if world_file else png.with_suffix(".pgw")
+        if not wld.is_file():
+            raise TridentError(f"{png}: no world file {wld} (six lines: A, D, B, E, C, F)")
+        try:
+            a, d, b, e, c, f = (float(v) for v in wld.read_text().split())
+        except ValueError as err:
+            raise TridentError(f"{wld}: expected six numbers (A, D, B, E, C, F)") from err
+        if abs(b) > 1e-9 or abs(d) > 1e-9 or a <= 0 or not math.isclose(-e, a, rel_tol=1e-6):
+            raise TridentError(f"{wld}: only north-up rasters with square pixels are supported")
+        limit, Image.MAX_IMAGE_PIXELS = Image.MAX_IMAGE_PIXELS, 2_000_000_000  # a city map is a large image
+        try:
+            with Image.open(png) as image:
+                ids, foreign = classify_colours(np.asarray(image.convert("RGB")), channel_order)
+        except OSError as err:
+            raise TridentError(f"{png}: not a readable image ({err})") from err
+        finally:
+            Image.MAX_IMAGE_PIXELS = limit
+        if foreign > 0.02:
+            raise TridentError(f"{png}: {100 * foreign:.0f} % of its pixels are no class colour")
+        return cls(raster=ids, origin=np.array([c - a / 2, f + a / 2]), resolution=a)
+
+    def write(self, png: str | Path) -> None:
+        """The raster as a class-colour PNG with its ``.pgw`` world file beside it."""
+        from tridentnet.semantic import save_indexed_png
+
+        png = Path(png)
+        save_indexed_png(png, self.raster)
+        r = self.resolution
+        png.with_suffix(".pgw").write_text("\n".join(repr(float(v)) for v in (
+            r, 0.0, 0.0, -r, self.origin[0] + r / 2, self.origin[1] - r / 2)) + "\n")
+
+    @classmethod
+    def read_geotiff(cls, path: str | Path, frame: LocalFrame, *, resolution: float | None = None,
+                     channel_order: str = "RGB") -> SemanticRaster:
+        """A GeoTIFF in any CRS, reprojected onto the map's local frame at ``resolution`` m/px (default: what
+        rasterio suggests for the source grid, about its own pixel size). One band: class ids 0-5 (nodata:
+        unknown); three or four bands: class colours. Nearest-neighbour throughout, so ids stay ids."""
+        rasterio = _rasterio()
+        from rasterio.enums import Resampling
+        from rasterio.warp import calculate_default_transform, reproject
+
+        path = Path(path)
+        try:
+            with rasterio.open(path) as src:
+                if src.crs is None:
+                    raise TridentError(f"{path}: the GeoTIFF has no coordinate reference system")
+                ids = _class_ids(src, path, channel_order)
+                dst_crs = rasterio.crs.CRS.from_proj4(frame.proj4)
+                kwargs = {"resolution": resolution} if resolution else {}
+                transform, width, height = calculate_default_transform(src.crs, dst_crs, src.width, src.height,
+                                                                       *src.bounds, **kwargs)
+                res = abs(transform.a)
+                if not math.isclose(abs(transform.e), res, rel_tol=1e-6):  # make the pixels square
+                    transform = rasterio.Affine(res, 0.0, transform.c, 0.0, -res, transform.f)
+                    height = int(math.ceil(height * abs(transform.e) / res))
+                out = np.zeros((height, width), np.uint8)
+                reproject(ids, out, src_transform=src.transform, src_crs=src.crs, src_nodata=None,
+                          dst_transform=transform, dst_crs=dst_crs, dst_nodata=0, resampling=Resampling.nearest)
+        except rasterio.errors.RasterioError as err:
+            raise TridentError(f"{path}: not a readable GeoTIFF ({err})") from err
+        return cls(raster=out, origin=np.array([transform.c, transform.f]), resolution=res)
+
+    def write_geotiff(self, path: str | Path, frame: LocalFrame, notice: str | None = None) -> None:
+        """The raster as a one-band class-id GeoTIFF (with the palette as its colour map) in the map's local
+        frame's CRS, readable by any GIS and by :meth:`read_geotiff`; ``notice`` goes into its copyright tag."""
+        rasterio = _rasterio()
+        r = self.resolution
+        profile = {"driver": "GTiff", "dtype": "uint8", "count": 1, "height": self.raster.shape[0],
+                   "width": self.raster.shape[1], "crs": rasterio.crs.CRS.from_proj4(frame.proj4),
+                   "transform": rasterio.Affine(r, 0.0, float(self.origin[0]), 0.0, -r, float(self.origin[1])),
+                   "compress": "deflate"}
+        with rasterio.open(path, "w", **profile) as dst:
+            dst.write(self.raster.astype(np.uint8), 1)
+            dst.write_colormap(1, {i: (*map(int, PALETTE[i]), 255) for i in range(NUM_CLASSES)})
+            if notice:
+                dst.update_tags(TIFFTAG_COPYRIGHT=notice)
+
+
+def _class_ids(src: Any, path: Path, channel_order: str) -> np.ndarray:
+    """(H, W) uint8 class ids of an open rasterio dataset: one band of ids, or 3-4 bands of class colours."""
+    from tridentnet.semantic import classify_colours
+
+    if src.count == 1:
+        band = src.read(1, masked=True)
+        values = np.ma.compressed(band)
+        if values.size and (values.min() < 0 or values.max() >= NUM_CLASSES or not np.all(values == np.round(values))):
+            raise TridentError(f"{path}: a one-band GeoTIFF must hold class ids 0-{NUM_CLASSES - 1}, "
+                               f"found values {values.min()}..{values.max()}")
+        return band.filled(0).astype(np.uint8)
+    if src.count in (3, 4):
+        bands = src.read([1, 2, 3])
+        if bands.dtype != np.uint8:
+            raise TridentError(f"{path}: class colours must be 8-bit bands, found {bands.dtype}")
+        ids, foreign = classify_colours(np.moveaxis(bands, 0, -1), channel_order)
+        if foreign > 0.02:
+            raise TridentError(f"{path}: {100 * foreign:.0f} % of its pixels are no class colour")
+        return ids
+    raise TridentError(f"{path}: expected one band of class ids or three of class colours, found {src.count} bands")
+
+
+def read_semantic_map(path: str | Path, frame: LocalFrame, *, resolution: float | None = None) -> SemanticRaster:
+    """A semantic map by its suffix: a GeoTIFF (any CRS) or a class-colour PNG with its world file."""
+    path = Path(path)
+    if not path.is_file():
+        raise TridentError(f"{path}: no such semantic map")
+    if path.suffix.lower() in GEOTIFF_SUFFIXES:
+        return SemanticRaster.read_geotiff(path, frame, resolution=resolution)
+    raster = SemanticRaster.read(path)
+    if resolution and not math.isclose(resolution, raster.resolution, rel_tol=1e-6):
+        raise TridentError(f"{path}: its world file says {raster.resolution} m/px, not {resolution}")
+    return raster
