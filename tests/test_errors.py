@@ -117,3 +117,57 @@ def test_a_model_file_whose_weights_do_not_match_its_config(tmp_path, capsys, mo
         assert main(["export", str(path), "--out", str(tmp_path / "m.onnx")]) == 2
         err = capsys.readouterr().err
         assert "do not match the model its config describes" in err and err.count("\n") == 1, err
+
+
+def _one_road(lat2: str = "60.171", extra: str = "") -> str:
+    return (f'<osm version="0.6"><node id="1" lat="60.17" lon="24.94"/><node id="2" lat="{lat2}" lon="24.94"/>'
+            f'{extra}<way id="5"><nd ref="1"/><nd ref="2"/><tag k="highway" v="residential"/></way></osm>')
+
+
+def test_bad_maps_are_one_line(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """Out-of-range coordinates, a node id given twice, a corrupt .bz2; and a map with one road gives a generate
+    error, not a traceback, and leaves no output folder."""
+    import bz2
+
+    from tridentnet.cli import main
+
+    cases = {"range.osm": (_one_road(lat2="100.5"), "outside lat -90..90"),
+             "dup.osm": (_one_road(extra='<node id="2" lat="60.172" lon="24.941"/>'), "node id 2 appears 2 times"),
+             "cut.osm.bz2": (bz2.compress(_one_road().encode())[:40], "not a readable OSM file")}
+    for name, (content, expected) in cases.items():
+        path = tmp_path / name
+        path.write_bytes(content if isinstance(content, bytes) else content.encode())
+        assert main(["map", "info", str(path)]) == 2, name
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and expected in err and name in err, err
+    (tmp_path / "one.osm").write_text(_one_road())
+    assert main(["map", "info", str(tmp_path / "one.osm")]) == 0  # a single road is a map...
+    capsys.readouterr()
+    assert main(["generate", "--map", str(tmp_path / "one.osm"), "--out", str(tmp_path / "g"), "--samples", "40",
+                 "--workers", "1"]) == 2  # ...but no drives fit in it
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no drivable routes" in err, err
+    assert not (tmp_path / "g").exists()
+
+
+def test_a_split_of_one_frame_segments_says_why_it_has_no_samples(tmp_path, capsys, fixture_dataset) -> None:  # type: ignore[no-untyped-def]
+    import shutil
+
+    from tridentnet.cli import main
+
+    source = sorted((fixture_dataset / "train").iterdir())[0]
+    segment = tmp_path / "data" / "test" / source.name
+    for folder in ("graphs", "semantic", "routed"):
+        (segment / folder).mkdir(parents=True)
+        first = min((source / folder).iterdir(), key=lambda p: int(p.stem))
+        shutil.copy(first, segment / folder / first.name)
+    assert main(["show", str(tmp_path / "data"), "--out", str(tmp_path / "s.png"),
+                 "--cache-dir", str(tmp_path / "cache")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no samples with a full horizon (1 segment(s); 1 frame(s) too near" in err, err
+    assert not (tmp_path / "s.png").exists()
+    (tmp_path / "empty" / "test").mkdir(parents=True)  # a split folder with no segments
+    assert main(["show", str(tmp_path / "empty"), "--out", str(tmp_path / "s.png"),
+                 "--cache-dir", str(tmp_path / "cache")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no dataset found" in err, err

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import NoReturn
@@ -198,6 +199,8 @@ def cmd_show(args: argparse.Namespace) -> None:
     module = load_checkpoint(args.checkpoint) if args.checkpoint else None
     loader = loader_for(module.model_config, module.loader_config) if module else LoaderConfig()
     cache = open_split(Path(args.dir), args.split, loader, Path(args.cache_dir) if args.cache_dir else None)
+    if len(cache) == 0:
+        raise TridentError(f"{args.dir}/{args.split}: {cache.why_empty()}")
     if not 0 <= args.index < len(cache):
         raise TridentError(f"--index {args.index}: the {args.split} split has samples 0..{len(cache) - 1}")
     dataset = TrajectoryDataset(cache, module.model_config.variant if module else "stcpf")
@@ -640,6 +643,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt as err:
         print(f"tridentnet: interrupted{': ' + str(err) if str(err) else ''}", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `tridentnet ... | head`: the reader left; no traceback at exit either
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     return 0
 
 

@@ -49,6 +49,13 @@ class SplitCache:
     def resolution(self) -> float:
         return float(self.info["meta"]["conventions"]["resolution"])
 
+    def why_empty(self) -> str:
+        """Why this split gives no samples, for an error message: its frames and what was skipped."""
+        info = self.info
+        return (f"no samples with a full horizon ({len(info['segments'])} segment(s); "
+                f"{info['skipped_short']} frame(s) too near a segment's end for the horizon, "
+                f"{info['skipped_slow']} too slow)")
+
 
 class TrajectoryDataset(Dataset):
     """Samples of a cached split, fetched a batch at a time (``__getitems__``): no per-sample Python work.
@@ -210,7 +217,7 @@ class TrajectoryDataModule(L.LightningDataModule):
     def _loader(self, name: str, shuffle: bool) -> DataLoader:
         dataset = self.datasets[name]
         if len(dataset) == 0:
-            raise TridentError(f"{self.root}: the {name} set has no samples with a full horizon")
+            raise TridentError(f"{self.root}: the {name} set has {dataset.cache.why_empty()}")
         return DataLoader(
             dataset,
             batch_size=self.batch_size,

@@ -121,6 +121,8 @@ def _pick_route(split: str, k: int, split_rule: RegionSplit) -> Route | None:
     ids = np.array(sorted(road_map.xy))
     region = split_rule.region(road_map.node_xy(list(ids)))
     candidates = ids[region == split]
+    if len(candidates) < 2:  # no route can start and end in this region
+        return None
     places = set(road_map.turning_places(config.world.turning_min_stub))
     dead_ends = [n for n in candidates if int(n) in places]
     for _ in range(60):
@@ -242,4 +244,7 @@ def _generate_split(pool: ProcessPoolExecutor, split: str, wanted: int, out: Pat
                 bar.update(n)
             if empty > 20 * workers and have == 0:
                 raise TridentError(f"no drivable routes of at least the minimum length in the {split} region")
+            if empty > 20 * workers + 9 * drives:  # 9 in 10 drives give nothing: stop rather than crawl
+                raise TridentError(f"the {split} region gave {have} of {wanted} samples in {k} drives ({empty} "
+                                   "too short): ask for fewer --samples or use a larger map")
     return {"samples": have, "drives": drives}

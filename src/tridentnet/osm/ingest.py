@@ -9,6 +9,7 @@ frame with lat/lon kept.
 from __future__ import annotations
 
 import hashlib
+from array import array
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -141,9 +142,15 @@ class _Reader:
         self.sidewalk_ways: list[list[tuple[float, float]]] = []
         self.vegetation: list[list[tuple[float, float]]] = []
         self.counts = {"file_nodes": 0, "file_ways": 0, "traffic_signals": 0, "stops": 0, "crossings": 0}
+        self.node_ids = array("q")  # every node id, to find duplicates (8 bytes a node)
+        self.bad_location: tuple[int, str] | None = None  # the first node outside +-90 / +-180 degrees
 
     def node(self, n: osmium.osm.Node) -> None:
         self.counts["file_nodes"] += 1
+        self.node_ids.append(n.id)
+        if self.bad_location is None and not n.location.valid():
+            where = n.location
+            self.bad_location = (n.id, f"lat {where.lat_without_check():.7f}, lon {where.lon_without_check():.7f}")
         tags = n.tags
         highway = tags.get("highway", "")
         feats = set()
@@ -208,6 +215,15 @@ def read_map(path: str | Path) -> RoadMap:
                 reader.way(obj)
     except (RuntimeError, ValueError, osmium.InvalidLocationError) as err:  # libosmium's parse errors
         raise TridentError(f"{path}: not a readable OSM file ({type(err).__name__}: {str(err)[:200]})") from err
+    if reader.bad_location is not None:
+        node, where = reader.bad_location
+        raise TridentError(f"{path}: node {node} lies outside lat -90..90 / lon -180..180 ({where})")
+    ids = np.frombuffer(reader.node_ids, np.int64)
+    if len(ids) and not (np.diff(ids) > 0).all():  # unsorted files are legal: check properly
+        unique, counts = np.unique(ids, return_counts=True)
+        if (counts > 1).any():
+            raise TridentError(f"{path}: node id {int(unique[counts > 1][0])} appears {int(counts.max())} times; "
+                               "an OSM file names each node once")
     if not reader.ways:
         raise TridentError(f"{path}: no drivable roads in this map")
     return _build(path, reader)

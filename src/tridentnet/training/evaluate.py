@@ -51,7 +51,7 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
         raise TridentError(f"{data}/{split}: the raster baseline needs routed/<j>.png in every segment")
     dataset = TrajectoryDataset(cache, config.variant)
     if len(dataset) == 0:
-        raise TridentError(f"{data}/{split}: no samples with a full horizon")
+        raise TridentError(f"{data}/{split}: {cache.why_empty()}")
     resolution = cache.resolution
     names = (config.name, *BASELINES, GROUND_TRUTH)
     metrics = {name: TrajectoryMetrics(resolution).to(device) for name in names}
