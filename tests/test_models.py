@@ -163,6 +163,23 @@ def test_offroad_penalty_is_the_depth_inside_sidewalk() -> None:
     assert offroad_penalty(far, field, r).item() == 0.0
 
 
+def test_offroad_margin_charges_the_road_beside_the_kerb() -> None:
+    from tridentnet.models.offroad import offroad_field, offroad_penalty
+
+    size, r, margin = 400, 0.2, 1.0
+    semantic = torch.ones(1, size, size, dtype=torch.uint8)
+    semantic[0, :, : size // 2] = 5  # vegetation for y > 0 (the kerb at y = 0)
+    field = offroad_field(semantic, r, margin)
+    means = torch.tensor([[[[10.0, -0.5]], [[10.0, -2.0]], [[10.0, 2.0]]]], requires_grad=True)  # (1, 3, 1, 2)
+    cost = torch.stack([offroad_penalty(means[:, k:k + 1], field, r) for k in range(3)], -1)[0]
+    # by hand: 0.5 m from the kerb on the road costs 1 - 0.5; 2 m away nothing; 2 m into vegetation 2 + 1
+    assert cost[0].item() == pytest.approx(0.5, abs=0.25) and cost[1].item() == 0.0
+    assert cost[2].item() == pytest.approx(3.0, abs=0.25)
+    (grad,) = torch.autograd.grad(offroad_penalty(means[:, :1], field, r).sum(), means)
+    assert grad[0, 0, 0, 1] > 0  # descending the cost moves the road point away from the kerb (towards -y)
+    torch.testing.assert_close(offroad_field(semantic, r, 0.0), offroad_field(semantic, r))  # margin 0: depth only
+
+
 def test_block_table_preprocessing_equals_colours_area_resize_and_normalisation() -> None:
     """The 2 x 2 lookup table against the three steps written out in NumPy from their definitions."""
     from tridentnet.models.networks import SemanticEncoder

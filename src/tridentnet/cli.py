@@ -39,6 +39,13 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _non_negative_float(text: str) -> float:
+    value = float(text)
+    if not 0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text}")
+    return value
+
+
 def _batches(text: str) -> int | float:
     """Lightning's limit: a whole number is a count of batches ("1", "2"), a decimal a fraction ("0.5", "1.0")."""
     if text.strip().lstrip("+").isdigit():
@@ -120,11 +127,14 @@ def cmd_train(args: argparse.Namespace) -> None:
     changed = [f"{name}={value}" for name, value in (
         ("no_mse", args.no_mse or None), ("no_ll_clamp", args.no_ll_clamp or None), ("mse_mode", args.mse_mode),
         ("bounds", args.bounds), ("position_scale", args.position_scale), ("schedule", args.schedule),
-        ("rotate_deg", args.rotate_deg), ("offroad", args.offroad), ("posterior_ce", args.posterior_ce),
+        ("rotate_deg", args.rotate_deg), ("offroad", args.offroad), ("offroad_margin", args.offroad_margin),
+        ("posterior_ce", args.posterior_ce),
         ("kl_weight", args.kl_weight)) if value is not None]
     loss = dataclasses.replace(model.loss, ll_clamp=None if args.no_ll_clamp else model.loss.ll_clamp,
                                mse=not args.no_mse, mse_mode=args.mse_mode or model.loss.mse_mode,
                                offroad_weight=model.loss.offroad_weight if args.offroad is None else args.offroad,
+                               offroad_margin=model.loss.offroad_margin if args.offroad_margin is None
+                               else args.offroad_margin,
                                posterior_ce_weight=model.loss.posterior_ce_weight if args.posterior_ce is None
                                else args.posterior_ce,
                                kl_weight=model.loss.kl_weight if args.kl_weight is None else args.kl_weight)
@@ -557,6 +567,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--posterior-ce", type=float, help="ablation: weight of the posterior's closest-mode term")
     p.add_argument("--kl-weight", type=float, help="ablation: weight of KL(q || p) (recipe's)")
     p.add_argument("--offroad", type=float, help="ablation: weight of the off-road loss term (recipe's)")
+    p.add_argument("--offroad-margin", type=_non_negative_float, help="ablation: metres of road beside sidewalk "
+                   "or vegetation the off-road term charges for (recipe's: 0)")
     p.add_argument("--rotate-deg", type=float, help="ablation: augment by random turns of up to this many degrees")
     p.add_argument("--mse-mode", choices=("posterior", "closest"),
                    help="ablation: the mode the MSE term trains (default: the recipe's)")

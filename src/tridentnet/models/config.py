@@ -102,6 +102,9 @@ class LossConfig:
     # weight of the off-road term: the mean depth (metres) of all modes' waypoints inside sidewalk or
     # vegetation cells of the sample's crop (0: off, the paper)
     offroad_weight: float = 0.0
+    # metres of road beside sidewalk or vegetation that the off-road term already charges for (models.offroad):
+    # its gradient then moves waypoints off the kerb before they cross it (0: depth inside the violation only)
+    offroad_margin: float = 0.0
     # weight of a cross-entropy that teaches the posterior q(z|m,y) which mode lies closest to the truth (the
     # mixture's own answer to "which mode explains y"); breaks the symmetry that lets q collapse onto the prior
     # (0: off, the paper)

@@ -130,7 +130,8 @@ class TrajectoryGenerator(nn.Module):
         terms = cvae_loss(modes, posterior, self.cvae.prior_logits(h_m), batch["target"], self.config.loss)
         weight = self.config.loss.offroad_weight
         if weight > 0:
-            field = offroad_field(batch["semantic"], self.config.resolution)  # (B, 1, S, S)
+            field = offroad_field(batch["semantic"], self.config.resolution,
+                                  self.config.loss.offroad_margin)  # (B, 1, S, S)
             terms["offroad"] = offroad_penalty(modes.means, field, self.config.resolution).mean()
             terms["loss"] = terms["loss"] + weight * terms["offroad"]
         return terms

@@ -11,14 +11,22 @@ import torch.nn.functional as F
 from tridentnet.semantic import NON_COMPLIANT
 
 
-def offroad_field(semantic: torch.Tensor, resolution: float) -> torch.Tensor:
-    """(B, S, S) class ids -> (B, 1, S, S) metres from each violating cell to the nearest compliant one (0 on road,
-    markings, crosswalks and unknown cells): OpenCV's 5x5-mask approximation of the Euclidean distance, ~10x
-    faster than the exact transform and within 2 % of it."""
+def offroad_field(semantic: torch.Tensor, resolution: float, margin: float = 0.0) -> torch.Tensor:
+    """(B, S, S) class ids -> (B, 1, S, S) penalty field, metres: inside a violating cell its distance to the
+    nearest compliant one plus ``margin``; on a compliant cell (road, markings, crosswalks, unknown) ``margin``
+    less its distance to the nearest violating cell, never below 0. ``margin`` 0 is the depth inside sidewalk or
+    vegetation alone; a margin keeps a gradient on the road near the kerb, where a small error becomes a violation.
+    OpenCV's 5x5-mask approximation of the Euclidean distance: ~10x faster than the exact one, within 2 %."""
     ids = semantic.detach().cpu().numpy()
     bad = np.isin(ids, [int(c) for c in NON_COMPLIANT]).astype(np.uint8)
-    field = np.stack([cv2.distanceTransform(b, cv2.DIST_L2, 5) for b in bad])  # (B, S, S) px
-    return torch.from_numpy(field * resolution).to(semantic.device, torch.float32)[:, None]
+    fields = []
+    for b in bad:  # (S, S) each
+        depth = cv2.distanceTransform(b, cv2.DIST_L2, 5) * resolution  # metres into the violating region
+        if margin > 0:
+            near = cv2.distanceTransform(1 - b, cv2.DIST_L2, 5) * resolution  # metres from it, on compliant cells
+            depth = np.where(b > 0, depth + margin, np.maximum(margin - near, 0.0))
+        fields.append(depth)
+    return torch.from_numpy(np.stack(fields)).to(semantic.device, torch.float32)[:, None]
 
 
 def offroad_penalty(means: torch.Tensor, field: torch.Tensor, resolution: float) -> torch.Tensor:
