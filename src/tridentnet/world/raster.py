@@ -53,7 +53,8 @@ class SemanticRaster:
                            resolution or self.resolution)
 
     @classmethod
-    def read(cls, png: str | Path, world_file: str | Path | None = None, channel_order: str = "RGB") -> SemanticRaster:
+    def read(cls, png: str | Path, world_file: str | Path | None = None, *,
+             channel_order: str = "RGB") -> SemanticRaster:
         """A class-colour PNG and its world file (six lines A, D, B, E, C, F; C, F the centre of the top-left
         pixel, in the map's local frame)."""
         from PIL import Image
