@@ -114,6 +114,19 @@ def test_replay_on_a_geotiff_of_the_dataset_world_gives_the_dataset_crops(
     assert json.loads((tmp_path / "r.json").read_text())["scores"]["crops_equal_to_dataset"] == 1.0
 
 
+def test_online_generator_from_files(drives: tuple[Path, Path], model_file: Path, tmp_path: Path) -> None:
+    pytest.importorskip("rasterio")
+    town, data = drives
+    assert main(["map", "semantic", str(town), "--data", str(data), "--out", str(tmp_path / "world.tif")]) == 0
+    ids = sorted(read_map(town).xy)
+    online = OnlineGenerator.from_files(model_file, town, tmp_path / "world.tif", start=ids[0], destination=ids[-1])
+    xy = online.nodes[0]
+    step = online.step(np.array([*xy, 0.0]), xy, 0.0, 0.0)
+    assert step.prediction.modes.shape == (12, 10, 2) and step.trajectory_map.shape == (10, 2)
+    world, _ = dataset_world(DatasetMeta.load(data), read_map(town))
+    np.testing.assert_array_equal(step.sample.semantic, world.crop(xy, 0.0, 400))
+
+
 def test_replay_a_new_drive_between_two_points(drives: tuple[Path, Path], model_file: Path, tmp_path: Path,
                                                capsys: pytest.CaptureFixture[str]) -> None:
     town, _ = drives

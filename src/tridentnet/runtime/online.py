@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -79,6 +80,22 @@ class OnlineGenerator:
             route = self.planner.route(start, destination)
         self.destination = int(route.nodes[-1])
         self._set_route(route)
+
+    @classmethod
+    def from_files(cls, model: str | Path, osm: str | Path, semantic: str | Path, *,
+                   destination: int | tuple[float, float], start: int | tuple[float, float],
+                   backend: str = "eager", precision: str = "fp32", config: OnlineConfig | None = None,
+                   ) -> OnlineGenerator:
+        """Everything read from disk once, before the first step: the model (``.safetensors``, ``.ckpt`` or the
+        authors' ``.pth``), the OSM map and the semantic map (a GeoTIFF in any CRS, or a PNG with its world file)."""
+        import tridentnet
+        from tridentnet.osm.ingest import read_map
+        from tridentnet.world.raster import read_semantic_map
+
+        road_map = read_map(osm)
+        raster = read_semantic_map(semantic, road_map.frame)
+        return cls(tridentnet.load(model, backend=backend, precision=precision), road_map, raster,
+                   start=start, destination=destination, config=config)
 
     def _set_route(self, route: Route) -> None:
         if len(route.nodes) < 2:
