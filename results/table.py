@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import sys
 
-COLUMNS = ("ade_full", "fde", "mde", "dac_full", "min_ade_12", "wrong_side")
+COLUMNS = ("ade_full", "fde", "mde", "dac_full", "min_ade_12", "wrong_side", "turn_fraction")
 
 
 def row(name: str, values: dict, modes: dict | None = None) -> str:
@@ -15,7 +15,7 @@ def row(name: str, values: dict, modes: dict | None = None) -> str:
         v = values.get(c)
         ci = values.get("ci95", {}).get(c)
         interval = f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci and c in ("ade_full", "fde", "dac_full") else ""
-        cells.append("-" if v is None else f"{v:.3f}{interval}")
+        cells.append("-" if v is None or v != v else f"{v:.3f}{interval}")
     if modes:
         cells.append(f"{modes['entropy_mean']:.2f} ± {modes['entropy_std']:.3f}")
         cells.append(f"{modes['argmax_distinct']}")
@@ -61,9 +61,9 @@ def main() -> None:
         criteria(json.load(open(sys.argv[2])))
         return
     reports = [(a.split("=", 1)[0], json.load(open(a.split("=", 1)[1]))) for a in sys.argv[1:]]
-    print("| run | ADE_FULL [95 %] | FDE [95 %] | MDE | DAC_FULL [95 %] | minADE_12 | wrong side | prior entropy | "
-          "modes used | mode spread (m) |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| run | ADE_FULL [95 %] | FDE [95 %] | MDE | DAC_FULL [95 %] | minADE_12 | wrong side | turn fraction | "
+          "prior entropy | modes used | mode spread (m) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name, report in reports:
         model = next(iter(report["results"].values()))
         print(row(f"{name} (`{report['recipe']}`)", model, report["modes"]))

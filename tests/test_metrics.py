@@ -206,6 +206,17 @@ def test_wrong_side_rate_counts_turns_only() -> None:
     assert n == 3 and rate == pytest.approx(1 / 3)
 
 
+def test_turn_fraction_is_the_median_share_of_the_truths_lateral_end() -> None:
+    from tridentnet.metrics.report import turn_fraction
+
+    gt_y = np.array([10.0, 10.0, -8.0, 5.0, 0.5])
+    pred_y = np.array([9.0, -3.0, -6.0, -5.0, -1.0])
+    labels = np.array(["left_turn", "sharp_left_turn", "right_turn", "lane_following", "left_turn"])
+    # by hand, on the three turns that count: 0.9, -0.3, 0.75 -> median 0.75
+    assert turn_fraction(pred_y, gt_y, labels) == pytest.approx(0.75)
+    assert np.isnan(turn_fraction(pred_y[3:4], gt_y[3:4], labels[3:4]))
+
+
 def test_metrics_on_a_device_without_float64_compute_in_float32_and_sum_in_float64_on_the_cpu(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """Apple's MPS has no float64: there per-sample values are float32 and the sums float64 on the CPU. The device

@@ -59,6 +59,15 @@ def bootstrap_ci(values: np.ndarray, groups: np.ndarray, draws: int = 1000, leve
     return float(np.quantile(means, tail)), float(np.quantile(means, 1 - tail))
 
 
+def turn_fraction(final_y: np.ndarray, gt_final_y: np.ndarray, maneuver: np.ndarray) -> float:
+    """On the same turning samples as the wrong-side rate, the median of the prediction's lateral end offset as a
+    fraction of the truth's: 1 turns as far as the truth, 0.5 half as far (under-turning), above 1 over-turning."""
+    turning = np.isin(maneuver, TURNS) & (np.abs(gt_final_y) >= WRONG_SIDE_MIN_M)
+    if not turning.any():
+        return math.nan
+    return float(np.median(final_y[turning] / gt_final_y[turning]))
+
+
 def breakdown(values: dict[str, np.ndarray], labels: np.ndarray) -> dict[str, dict[str, float]]:
     """Mean of every per-sample metric within each label, with the label's sample count."""
     rows: dict[str, dict[str, float]] = defaultdict(dict)

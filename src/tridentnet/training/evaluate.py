@@ -18,7 +18,15 @@ from tridentnet.config import to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataset, collate_batch, open_split
 from tridentnet.metrics import TrajectoryMetrics
-from tridentnet.metrics.report import PER_SAMPLE, bootstrap_ci, breakdown, entropy, per_sample, wrong_side_rate
+from tridentnet.metrics.report import (
+    PER_SAMPLE,
+    bootstrap_ci,
+    breakdown,
+    entropy,
+    per_sample,
+    turn_fraction,
+    wrong_side_rate,
+)
 from tridentnet.models.baselines import constant_velocity, follow_plan
 from tridentnet.training.module import load_checkpoint, loader_for
 
@@ -90,6 +98,7 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
     for name in names:
         wrong, turns = wrong_side_rate(values[name]["final_y"], gt_y, maneuver)
         results[name]["wrong_side"] = wrong
+        results[name]["turn_fraction"] = turn_fraction(values[name]["final_y"], gt_y, maneuver)
         results[name]["ci95"] = {k: bootstrap_ci(values[name][k], drives) for k in PER_SAMPLE}
     probabilities = torch.cat(prior)  # (N, K)
     h = entropy(probabilities)
@@ -130,11 +139,12 @@ def format_report(report: dict[str, Any]) -> str:
     model = next(iter(results))
     lines = [f"{report['split']}: {report['samples']} samples in {report['drives']} drives of {report['data']}"
              f" (recipe {report['recipe']}{_inference(report)})", format_table(results, PAPER_COLUMNS), "",
-             format_table(results, OUR_COLUMNS), "", "95 % intervals (drive-level bootstrap) and wrong-side rate "
-             f"on {report['turn_samples']} turns:"]
+             format_table(results, OUR_COLUMNS), "", "95 % intervals (drive-level bootstrap), wrong-side rate "
+             f"and median turn fraction (lateral end / the truth's) on {report['turn_samples']} turns:"]
     for name, row in results.items():
         ci = "  ".join(f"{k.upper()} [{lo:.3f}, {hi:.3f}]" for k, (lo, hi) in row["ci95"].items())
-        lines.append(f"  {name:<22}{ci}  WRONG_SIDE {row['wrong_side']:.3f}")
+        lines.append(f"  {name:<22}{ci}  WRONG_SIDE {row['wrong_side']:.3f}  "
+                     f"TURN_FRACTION {row.get('turn_fraction', math.nan):.2f}")
     for key, title in (("by_maneuver", "maneuver"), ("by_junction", "junction")):
         lines += ["", f"by {title} (ADE_FULL / FDE / DAC_FULL; model | follow the plan | ground truth DAC):"]
         for label, row in report[key][model].items():
