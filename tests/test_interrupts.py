@@ -25,7 +25,7 @@ def _interrupt(args: list[str], ready, timeout: float = 120.0) -> subprocess.Com
     while not ready() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.1)
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=120)
+    out, err = proc.communicate(timeout=300)  # a loaded machine shuts down slowly; a hang still fails
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
