@@ -123,3 +123,24 @@ def test_loss_matches_a_naive_loop(mse_mean: bool) -> None:
     # swapped roles give other numbers: the loop above would catch prior/posterior or KL(p||q) swaps
     swapped = cvae_loss_terms(Modes(t(mu), t(cov)), t(prior), t(post), t(y), config)
     assert not torch.allclose(swapped["kl"], got["kl"]) and not torch.allclose(swapped["loss"], got["loss"])
+
+
+def test_prior_cross_entropy_teaches_the_closest_mode() -> None:
+    """--prior-ce: the loss adds w * -log p(z*|m) for z* the mode nearest the truth (worked by hand here)."""
+    import math
+
+    from tridentnet.models.config import LossConfig
+    from tridentnet.models.cvae import Modes
+
+    means = torch.zeros(1, 3, 2, 2, dtype=torch.float64)
+    means[0, 1] = 5.0  # mode 1 ends at the truth (5, 5); modes 0 and 2 sit at the origin
+    cov = torch.eye(2, dtype=torch.float64).expand(1, 3, 2, 2, 2).clone()
+    target = torch.full((1, 2, 2), 5.0, dtype=torch.float64)
+    prior = torch.tensor([[2.0, 0.0, 0.0]], dtype=torch.float64)
+    post = torch.zeros(1, 3, dtype=torch.float64)
+    base = cvae_loss_terms(Modes(means, cov), post, prior, target, LossConfig(mse_mode="closest"))
+    got = cvae_loss_terms(Modes(means, cov), post, prior, target, LossConfig(mse_mode="closest", prior_ce_weight=0.5))
+    want = -(0.0 - math.log(math.exp(2.0) + 2.0))  # -log softmax(prior)[1]
+    assert got["prior_ce"][0].item() == pytest.approx(want, rel=1e-12)
+    assert got["loss"][0].item() == pytest.approx(base["loss"][0].item() + 0.5 * want, rel=1e-12)
+    assert base["mse"][0].item() == 0.0  # the closest mode is the one the MSE trains

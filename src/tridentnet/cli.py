@@ -128,7 +128,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         ("no_mse", args.no_mse or None), ("no_ll_clamp", args.no_ll_clamp or None), ("mse_mode", args.mse_mode),
         ("bounds", args.bounds), ("position_scale", args.position_scale), ("schedule", args.schedule),
         ("rotate_deg", args.rotate_deg), ("offroad", args.offroad), ("offroad_margin", args.offroad_margin),
-        ("posterior_ce", args.posterior_ce),
+        ("posterior_ce", args.posterior_ce), ("prior_ce", args.prior_ce),
         ("kl_weight", args.kl_weight)) if value is not None]
     loss = dataclasses.replace(model.loss, ll_clamp=None if args.no_ll_clamp else model.loss.ll_clamp,
                                mse=not args.no_mse, mse_mode=args.mse_mode or model.loss.mse_mode,
@@ -137,6 +137,7 @@ def cmd_train(args: argparse.Namespace) -> None:
                                else args.offroad_margin,
                                posterior_ce_weight=model.loss.posterior_ce_weight if args.posterior_ce is None
                                else args.posterior_ce,
+                               prior_ce_weight=model.loss.prior_ce_weight if args.prior_ce is None else args.prior_ce,
                                kl_weight=model.loss.kl_weight if args.kl_weight is None else args.kl_weight)
     cvae = dataclasses.replace(model.cvae, bounds=args.bounds or model.cvae.bounds)
     graph = dataclasses.replace(model.graph, position_scale=args.position_scale or model.graph.position_scale)
@@ -565,6 +566,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--position-scale", type=float, help="ablation: metres per plan-position unit (recipe's)")
     p.add_argument("--schedule", choices=("constant", "cosine"), help="ablation: learning-rate schedule (recipe's)")
     p.add_argument("--posterior-ce", type=float, help="ablation: weight of the posterior's closest-mode term")
+    p.add_argument("--prior-ce", type=float, help="ablation: weight of a cross-entropy teaching the prior the "
+                   "closest mode (with --mse-mode closest: winner-takes-all modes and a mode classifier)")
     p.add_argument("--kl-weight", type=float, help="ablation: weight of KL(q || p) (recipe's)")
     p.add_argument("--offroad", type=float, help="ablation: weight of the off-road loss term (recipe's)")
     p.add_argument("--offroad-margin", type=_non_negative_float, help="ablation: metres of road beside sidewalk "

@@ -109,6 +109,10 @@ class LossConfig:
     # mixture's own answer to "which mode explains y"); breaks the symmetry that lets q collapse onto the prior
     # (0: off, the paper)
     posterior_ce_weight: float = 0.0
+    # weight of a cross-entropy that teaches the prior p(z|m) directly which mode lies closest to the truth (with
+    # mse_mode "closest": the winner-takes-all regression and mode classifier of MultiPath-style planners; the
+    # arg-max is then the prior's guess of the best mode) (0: off, the paper)
+    prior_ce_weight: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -150,7 +150,10 @@ def cvae_loss_terms(
     terms = {"loss": loss, "log_likelihood": log_lik.mean(-1), "kl": kl, "mse": mse}
     if config.posterior_ce_weight > 0:
         terms["posterior_ce"] = F.cross_entropy(posterior_logits, closest, reduction="none")  # (B,)
-        terms["loss"] = loss + config.posterior_ce_weight * terms["posterior_ce"]
+        terms["loss"] = terms["loss"] + config.posterior_ce_weight * terms["posterior_ce"]
+    if config.prior_ce_weight > 0:
+        terms["prior_ce"] = F.cross_entropy(prior_logits, closest, reduction="none")  # (B,)
+        terms["loss"] = terms["loss"] + config.prior_ce_weight * terms["prior_ce"]
     return terms
 
 
