@@ -59,7 +59,6 @@ class SemanticRaster:
         pixel, in the map's local frame)."""
         from PIL import Image
 
-        from tridentnet.semantic import classify_colours
 
         png = Path(png)
         wld = Path(world_file) if world_file else png.with_suffix(".pgw")
@@ -74,13 +73,11 @@ class SemanticRaster:
         limit, Image.MAX_IMAGE_PIXELS = Image.MAX_IMAGE_PIXELS, 2_000_000_000  # a city map is a large image
         try:
             with Image.open(png) as image:
-                ids, foreign = classify_colours(np.asarray(image.convert("RGB")), channel_order)
+                ids = _ids_of_colours(np.asarray(image.convert("RGB")), png, channel_order)
         except OSError as err:
             raise TridentError(f"{png}: not a readable image ({err})") from err
         finally:
             Image.MAX_IMAGE_PIXELS = limit
-        if foreign > 0.02:
-            raise TridentError(f"{png}: {100 * foreign:.0f} % of its pixels are no class colour")
         return cls(raster=ids, origin=np.array([c - a / 2, f + a / 2]), resolution=a)
 
     def write(self, png: str | Path) -> None:
@@ -140,9 +137,18 @@ class SemanticRaster:
                 dst.update_tags(TIFFTAG_COPYRIGHT=notice)
 
 
+def _ids_of_colours(image: np.ndarray, path: Path, channel_order: str) -> np.ndarray:
+    """(H, W) class ids of an (H, W, 3) class-colour image; refused when more than 2 % is no class colour."""
+    from tridentnet.semantic import classify_colours
+
+    ids, foreign = classify_colours(image, channel_order)
+    if foreign > 0.02:
+        raise TridentError(f"{path}: {100 * foreign:.0f} % of its pixels are no class colour")
+    return ids
+
+
 def _class_ids(src: Any, path: Path, channel_order: str) -> np.ndarray:
     """(H, W) uint8 class ids of an open rasterio dataset: one band of ids, or 3-4 bands of class colours."""
-    from tridentnet.semantic import classify_colours
 
     if src.count == 1:
         band = src.read(1, masked=True)
@@ -155,10 +161,7 @@ def _class_ids(src: Any, path: Path, channel_order: str) -> np.ndarray:
         bands = src.read([1, 2, 3])
         if bands.dtype != np.uint8:
             raise TridentError(f"{path}: class colours must be 8-bit bands, found {bands.dtype}")
-        ids, foreign = classify_colours(np.moveaxis(bands, 0, -1), channel_order)
-        if foreign > 0.02:
-            raise TridentError(f"{path}: {100 * foreign:.0f} % of its pixels are no class colour")
-        return ids
+        return _ids_of_colours(np.moveaxis(bands, 0, -1), path, channel_order)
     raise TridentError(f"{path}: expected one band of class ids or three of class colours, found {src.count} bands")
 
 
