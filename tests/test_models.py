@@ -212,3 +212,27 @@ def test_decoder_equals_a_grucell_loop_on_the_concatenated_input() -> None:
             means.append(previous)
     want = torch.stack(means, 1).view(3, k, cvae.config.horizon, 2)
     torch.testing.assert_close(got.means, want, atol=1e-5, rtol=1e-5)
+
+
+def test_dropout_acts_in_training_only_and_adds_no_weights() -> None:
+    """Dropout on the conv features and the fusion input: the same weights (names, shapes) as without it, the
+    same outputs in eval mode, and in training mode dropped units (the loss changes from draw to draw)."""
+    import dataclasses
+
+    plain = ModelConfig()
+    dropped = dataclasses.replace(plain, semantic=dataclasses.replace(plain.semantic, dropout=0.5),
+                                  cvae=dataclasses.replace(plain.cvae, dropout=0.5))
+    torch.manual_seed(0)
+    a = build_model(plain)
+    b = build_model(dropped)
+    b.load_state_dict(a.state_dict())  # strict: the same parameter names and shapes
+    batch = make_batch(3)
+    a.eval(), b.eval()
+    torch.testing.assert_close(a.generate(batch).means, b.generate(batch).means, atol=0.0, rtol=0.0)
+    b.train()
+    torch.manual_seed(1)
+    first = b(batch)["loss"]
+    second = b(batch)["loss"]
+    assert not torch.equal(first, second)
+    a.train()
+    assert torch.equal(a(batch)["loss"], a(batch)["loss"])  # without dropout the training loss is deterministic

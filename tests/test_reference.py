@@ -144,3 +144,21 @@ def test_prior_cross_entropy_teaches_the_closest_mode() -> None:
     assert got["prior_ce"][0].item() == pytest.approx(want, rel=1e-12)
     assert got["loss"][0].item() == pytest.approx(base["loss"][0].item() + 0.5 * want, rel=1e-12)
     assert base["mse"][0].item() == 0.0  # the closest mode is the one the MSE trains
+
+
+def test_both_mse_modes_add_the_posterior_and_the_closest_terms() -> None:
+    """--mse-mode both: the MSE of q's arg-max mode plus that of the mode nearest the truth (worked by hand)."""
+    from tridentnet.models.config import LossConfig
+    from tridentnet.models.cvae import Modes
+
+    means = torch.zeros(1, 3, 2, 2, dtype=torch.float64)
+    means[0, 1] = 4.0  # mode 1 is nearest the truth (5, 5): 1 m off in x and y at both waypoints
+    cov = torch.eye(2, dtype=torch.float64).expand(1, 3, 2, 2, 2).clone()
+    target = torch.full((1, 2, 2), 5.0, dtype=torch.float64)
+    post = torch.tensor([[0.0, 0.0, 3.0]], dtype=torch.float64)  # q's arg-max: mode 2, at the origin (25 off)
+    prior = torch.zeros(1, 3, dtype=torch.float64)
+    got = cvae_loss_terms(Modes(means, cov), post, prior, target, LossConfig(mse_mode="both"))
+    assert got["mse"][0].item() == pytest.approx(25.0 + 1.0, rel=1e-12)  # mean reduction over H x 2
+    summed = cvae_loss_terms(Modes(means, cov), post, prior, target,
+                             LossConfig(mse_mode="both", mse_reduction="sum_xy"))
+    assert summed["mse"][0].item() == pytest.approx(50.0 + 2.0, rel=1e-12)

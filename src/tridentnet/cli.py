@@ -46,6 +46,13 @@ def _non_negative_float(text: str) -> float:
     return value
 
 
+def _probability(text: str) -> float:
+    value = float(text)
+    if not 0 <= value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1), got {text}")
+    return value
+
+
 def _batches(text: str) -> int | float:
     """Lightning's limit: a whole number is a count of batches ("1", "2"), a decimal a fraction ("0.5", "1.0")."""
     if text.strip().lstrip("+").isdigit():
@@ -129,7 +136,8 @@ def cmd_train(args: argparse.Namespace) -> None:
         ("bounds", args.bounds), ("position_scale", args.position_scale), ("schedule", args.schedule),
         ("rotate_deg", args.rotate_deg), ("offroad", args.offroad), ("offroad_margin", args.offroad_margin),
         ("posterior_ce", args.posterior_ce), ("prior_ce", args.prior_ce),
-        ("kl_weight", args.kl_weight)) if value is not None]
+        ("kl_weight", args.kl_weight), ("dropout", args.dropout), ("weight_decay", args.weight_decay))
+        if value is not None]
     loss = dataclasses.replace(model.loss, ll_clamp=None if args.no_ll_clamp else model.loss.ll_clamp,
                                mse=not args.no_mse, mse_mode=args.mse_mode or model.loss.mse_mode,
                                offroad_weight=model.loss.offroad_weight if args.offroad is None else args.offroad,
@@ -140,10 +148,17 @@ def cmd_train(args: argparse.Namespace) -> None:
                                prior_ce_weight=model.loss.prior_ce_weight if args.prior_ce is None else args.prior_ce,
                                kl_weight=model.loss.kl_weight if args.kl_weight is None else args.kl_weight)
     cvae = dataclasses.replace(model.cvae, bounds=args.bounds or model.cvae.bounds)
+    semantic, raster = model.semantic, model.raster
+    if args.dropout is not None:
+        cvae = dataclasses.replace(cvae, dropout=args.dropout)
+        semantic = dataclasses.replace(semantic, dropout=args.dropout)
+        raster = dataclasses.replace(raster, dropout=args.dropout)
     graph = dataclasses.replace(model.graph, position_scale=args.position_scale or model.graph.position_scale)
     recipe = "+".join([args.recipe, *changed])
-    model = dataclasses.replace(model, loss=loss, cvae=cvae, graph=graph, recipe=recipe)
-    optim = dataclasses.replace(optim, schedule=args.schedule or optim.schedule)
+    model = dataclasses.replace(model, loss=loss, cvae=cvae, graph=graph, semantic=semantic, raster=raster,
+                                recipe=recipe)
+    optim = dataclasses.replace(optim, schedule=args.schedule or optim.schedule,
+                                weight_decay=optim.weight_decay if args.weight_decay is None else args.weight_decay)
     if args.rotate_deg is not None:
         augment = AugmentConfig(rotation_deg=args.rotate_deg)
     config = TrainConfig(
@@ -572,8 +587,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--offroad", type=float, help="ablation: weight of the off-road loss term (recipe's)")
     p.add_argument("--offroad-margin", type=_non_negative_float, help="ablation: metres of road beside sidewalk "
                    "or vegetation the off-road term charges for (recipe's: 0)")
+    p.add_argument("--dropout", type=_probability, help="ablation: dropout on the conv features and the fusion "
+                   "input while training (recipe's)")
+    p.add_argument("--weight-decay", type=_non_negative_float, help="ablation: Adam's L2 weight decay (recipe's)")
     p.add_argument("--rotate-deg", type=float, help="ablation: augment by random turns of up to this many degrees")
-    p.add_argument("--mse-mode", choices=("posterior", "closest"),
+    p.add_argument("--mse-mode", choices=("posterior", "closest", "both"),
                    help="ablation: the mode the MSE term trains (default: the recipe's)")
     p.set_defaults(func=cmd_train)
 

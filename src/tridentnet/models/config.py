@@ -34,6 +34,9 @@ class ConvEncoderConfig:
     # how the image is brought to input_size: "area" (box average; ours) or "pil_bilinear" (PIL's BILINEAR
     # resize of 8-bit RGB, rounded after each axis as PIL does: the authors' preprocessing, for their weights)
     resize: Literal["area", "pil_bilinear"] = "area"
+    # dropout on the flattened conv features before the Linear, while training (0: off, the reference); the
+    # Linear over 64 x 11 x 11 features holds most of the encoder's weights and is where it memorises roads
+    dropout: float = 0.0
 
     def feature_size(self) -> int:
         size = self.input_size
@@ -84,6 +87,8 @@ class CVAEConfig:
     # False: each step's mean is Linear(h_t) (the reference). True: mean_t = mean_{t-1} + Linear(h_t), which
     # needs weights 10x smaller for a 30 m horizon and trains much faster; same parameter count.
     increments: bool = False
+    # dropout on the fusion input [h_plan, h_sem] while training (0: off, the reference)
+    dropout: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -96,9 +101,10 @@ class LossConfig:
     # "sum_xy": squared distance summed over x and y, mean over waypoints (2x "mean")
     mse_reduction: Literal["mean", "sum_xy"] = "mean"
     kl_weight: float = 1.0  # weight of KL(q || p) in -ELBO (1: the paper's Eq. 1)
-    # which mode the MSE term trains: "posterior" (q's arg-max, the paper) or "closest" (the mode nearest the
-    # truth, winner-takes-all: each mode specialises, the modes cannot collapse into one)
-    mse_mode: Literal["posterior", "closest"] = "posterior"
+    # which mode the MSE term trains: "posterior" (q's arg-max, the paper), "closest" (the mode nearest the
+    # truth, winner-takes-all: each mode specialises, the modes cannot collapse into one) or "both" (the sum of
+    # the two terms: q's arg-max still learns every sample, and the nearest mode is pulled further towards it)
+    mse_mode: Literal["posterior", "closest", "both"] = "posterior"
     # weight of the off-road term: the mean depth (metres) of all modes' waypoints inside sidewalk or
     # vegetation cells of the sample's crop (0: off, the paper)
     offroad_weight: float = 0.0

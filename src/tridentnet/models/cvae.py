@@ -62,7 +62,10 @@ class TrajectoryCVAE(nn.Module):
         self.cov_head = nn.Linear(config.decoder_hidden, 3)
 
     def context(self, h_plan: torch.Tensor, h_sem: torch.Tensor) -> torch.Tensor:
-        return self.fusion(torch.cat([h_plan, h_sem], -1))  # (B, ctx)
+        x = torch.cat([h_plan, h_sem], -1)  # (B, Dp + Ds)
+        if self.config.dropout > 0:
+            x = F.dropout(x, self.config.dropout, training=self.training)
+        return self.fusion(x)  # (B, ctx)
 
     def prior_logits(self, h_m: torch.Tensor) -> torch.Tensor:
         cfg = self.config
@@ -142,10 +145,12 @@ def cvae_loss_terms(
     kl = (log_q.exp() * (log_q - log_p)).sum(-1)  # (B,) KL(q || p)
     elbo = log_lik.mean(-1) - config.kl_weight * kl  # (B,)
     closest = (modes.means - target[:, None]).pow(2).sum(-1).mean(-1).argmin(-1)  # (B,)
-    best = closest if config.mse_mode == "closest" else log_w.argmax(-1)  # (B,)
-    best_mean = modes.means[torch.arange(target.shape[0], device=target.device), best]  # (B, H, 2)
-    squared = (best_mean - target).pow(2)  # (B, H, 2)
-    mse = squared.mean((-2, -1)) if config.mse_reduction == "mean" else squared.sum(-1).mean(-1)  # (B,)
+    rows = torch.arange(target.shape[0], device=target.device)
+    chosen = {"closest": [closest], "posterior": [log_w.argmax(-1)], "both": [log_w.argmax(-1), closest]}
+    mse = target.new_zeros(target.shape[0])  # (B,)
+    for best in chosen[config.mse_mode]:  # (B,) the mode each MSE term trains
+        squared = (modes.means[rows, best] - target).pow(2)  # (B, H, 2)
+        mse = mse + (squared.mean((-2, -1)) if config.mse_reduction == "mean" else squared.sum(-1).mean(-1))
     loss = -elbo + mse if config.mse else -elbo
     terms = {"loss": loss, "log_likelihood": log_lik.mean(-1), "kl": kl, "mse": mse}
     if config.posterior_ce_weight > 0:

@@ -40,8 +40,10 @@ class ConvEncoder(nn.Module):
 
     def embed(self, x: torch.Tensor) -> torch.Tensor:
         """Normalised input (B, C, input_size, input_size) -> embedding (B, out_dim)."""
-        x = self.convs(x)  # (B, 64, 11, 11)
-        return F.leaky_relu(self.fc(x.flatten(1)))  # (B, out_dim)
+        x = self.convs(x).flatten(1)  # (B, 64 * 11 * 11)
+        if self.config.dropout > 0:
+            x = F.dropout(x, self.config.dropout, training=self.training)
+        return F.leaky_relu(self.fc(x))  # (B, out_dim)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         return self.embed(self.normalise(image))
