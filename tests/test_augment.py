@@ -50,3 +50,47 @@ def test_augment_batch_turns_everything_consistently() -> None:
     wrap = lambda a: torch.remainder(a + math.pi, 2 * math.pi) - math.pi  # noqa: E731
     assert torch.allclose(wrap(ang_t), wrap(ang_p), atol=1e-4) and (wrap(ang_t).abs() <= math.radians(10) + 1e-5).all()
     assert augment_batch(batch, AugmentConfig(), gen) is batch  # off: untouched
+
+
+def test_plan_noise_moves_the_plan_alone() -> None:
+    """Plan noise: present nodes go to R(angle) p + shift (checked against the angle and shift recovered from two
+    nodes), empty slots and feature codes stay, crop and target are untouched."""
+    g = torch.Generator().manual_seed(0)
+    xy = torch.randn(4, 40, 2, generator=g) * 20
+    flags = torch.ones(4, 40, dtype=torch.uint8)
+    flags[:, :6] = 0
+    xy[:, :6] = 0.0
+    plan = torch.cat([xy, torch.full((4, 40, 1), 1.0)], -1) * (flags > 0)[..., None]
+    batch = {"semantic": torch.randint(0, 6, (4, 400, 400), generator=g, dtype=torch.uint8),
+             "target": torch.randn(4, 10, 2, generator=g), "plan": plan, "plan_xy": xy, "plan_flags": flags}
+    out = augment_batch(batch, AugmentConfig(plan_shift_m=1.5, plan_rotation_deg=5.0), torch.Generator().manual_seed(1))
+    assert out["semantic"] is batch["semantic"] and out["target"] is batch["target"]
+    assert (out["plan"][:, :6] == 0).all() and (out["plan_xy"][:, :6] == 0).all()
+    assert torch.equal(out["plan"][..., 2], plan[..., 2])
+    torch.testing.assert_close(out["plan"][..., :2], out["plan_xy"])
+    for i in range(4):  # a rigid motion: recover it from nodes 6 and 7, then it must explain every node
+        a, b = xy[i, 6].double(), xy[i, 7].double()
+        a2, b2 = out["plan_xy"][i, 6].double(), out["plan_xy"][i, 7].double()
+        angle = math.atan2(*(b2 - a2).flip(0)) - math.atan2(*(b - a).flip(0))
+        c, s = math.cos(angle), math.sin(angle)
+        rot = torch.tensor([[c, -s], [s, c]], dtype=torch.float64)
+        shift = a2 - rot @ a
+        assert abs(angle) <= math.radians(5.0) + 1e-6 and shift.norm() > 0
+        want = xy[i, 6:].double() @ rot.T + shift
+        torch.testing.assert_close(out["plan_xy"][i, 6:].double(), want, atol=1e-4, rtol=0)
+
+
+def test_a_shifted_raster_cell_follows_its_point() -> None:
+    """The rasterized plan moves with its nodes: a marked cell lands where R(angle) p + shift lands."""
+    size, r = 200, 0.5
+    point = np.array([10.2, 6.3])
+    row, col = ego_to_pixel(point, size, r)
+    image = torch.zeros(1, 3, size, size, dtype=torch.uint8)
+    image[0, :, row - 1:row + 2, col - 1:col + 2] = 200
+    angle, shift = torch.tensor([math.radians(4.0)]), torch.tensor([[2.0, -3.5]])
+    moved = rotate_points(torch.from_numpy(point)[None], angle)[0] + shift[0].double()
+    c, s = math.cos(angle.item()), math.sin(angle.item())  # by hand
+    assert moved.numpy() == pytest.approx([c * 10.2 - s * 6.3 + 2.0, s * 10.2 + c * 6.3 - 3.5])
+    r2, c2 = ego_to_pixel(moved.numpy(), size, r)
+    out = rotate_images(image, angle, shift, r)[0]
+    assert (out[:, r2, c2] == 200).all() and int((out[0] == 200).sum()) in range(4, 16)

@@ -136,7 +136,8 @@ def cmd_train(args: argparse.Namespace) -> None:
         ("bounds", args.bounds), ("position_scale", args.position_scale), ("schedule", args.schedule),
         ("rotate_deg", args.rotate_deg), ("offroad", args.offroad), ("offroad_margin", args.offroad_margin),
         ("posterior_ce", args.posterior_ce), ("prior_ce", args.prior_ce),
-        ("kl_weight", args.kl_weight), ("dropout", args.dropout), ("weight_decay", args.weight_decay))
+        ("kl_weight", args.kl_weight), ("dropout", args.dropout), ("weight_decay", args.weight_decay),
+        ("plan_shift", args.plan_shift), ("plan_rotate_deg", args.plan_rotate_deg))
         if value is not None]
     loss = dataclasses.replace(model.loss, ll_clamp=None if args.no_ll_clamp else model.loss.ll_clamp,
                                mse=not args.no_mse, mse_mode=args.mse_mode or model.loss.mse_mode,
@@ -159,8 +160,10 @@ def cmd_train(args: argparse.Namespace) -> None:
                                 recipe=recipe)
     optim = dataclasses.replace(optim, schedule=args.schedule or optim.schedule,
                                 weight_decay=optim.weight_decay if args.weight_decay is None else args.weight_decay)
-    if args.rotate_deg is not None:
-        augment = AugmentConfig(rotation_deg=args.rotate_deg)
+    for field, value in (("rotation_deg", args.rotate_deg), ("plan_shift_m", args.plan_shift),
+                         ("plan_rotation_deg", args.plan_rotate_deg)):
+        if value is not None:
+            augment = dataclasses.replace(augment, **{field: value})
     config = TrainConfig(
         epochs=args.epochs, batch_size=args.batch_size, seed=args.seed, checkpoint_every=args.checkpoint_every,
         deterministic=args.deterministic,
@@ -591,6 +594,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "input while training (recipe's)")
     p.add_argument("--weight-decay", type=_non_negative_float, help="ablation: Adam's L2 weight decay (recipe's)")
     p.add_argument("--rotate-deg", type=float, help="ablation: augment by random turns of up to this many degrees")
+    p.add_argument("--plan-shift", type=_non_negative_float, help="augment: move each sample's plan alone by a "
+                   "random offset of this standard deviation in metres (recipe's)")
+    p.add_argument("--plan-rotate-deg", type=_non_negative_float, help="augment: turn each sample's plan alone "
+                   "about the ego by up to this many degrees (recipe's)")
     p.add_argument("--mse-mode", choices=("posterior", "closest", "both"),
                    help="ablation: the mode the MSE term trains (default: the recipe's)")
     p.set_defaults(func=cmd_train)

@@ -1,5 +1,12 @@
-"""Training-time augmentation: each sample turned about the ego by a small random angle, crop, plan, raster
-and target together, so that the scene stays consistent and the model sees more headings than the drives."""
+"""Training-time augmentation.
+
+- Scene rotation: each sample turned about the ego by a small random angle, crop, plan, raster and target
+  together, so that the scene stays consistent and the model sees more headings than the drives.
+- Plan noise: the global plan alone (its node positions, and the rasterized plan of the baseline) moved by a
+  random offset and turned by a random angle about the ego, crop and target unchanged. An OSM plan is coarse
+  and misregistered; this teaches the model to place the car from the semantic map, not from where the plan
+  happens to lie in the training drives.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +20,8 @@ import torch.nn.functional as F
 @dataclass(frozen=True)
 class AugmentConfig:
     rotation_deg: float = 0.0  # each training sample is turned by a uniform angle in +-this (0: off)
+    plan_shift_m: float = 0.0  # standard deviation (metres, in x and in y) of the plan's random offset (0: off)
+    plan_rotation_deg: float = 0.0  # the plan alone is turned about the ego by a uniform angle in +-this (0: off)
 
 
 def rotate_points(xy: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
@@ -24,27 +33,70 @@ def rotate_points(xy: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
     return torch.stack([c * x - s * y, s * x + c * y], -1)
 
 
-def rotate_images(images: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
-    """Ego-centric images (B, C, S, S) (forward up, left to the left, ego at the centre) turned with the scene:
-    a point p of the input lands at R(angle) p. Nearest sampling keeps class ids and palette colours exact;
-    what comes from outside the image is 0 (unknown)."""
+def rotate_images(images: torch.Tensor, angle: torch.Tensor, shift: torch.Tensor | None = None,
+                  resolution: float = 1.0) -> torch.Tensor:
+    """Ego-centric images (B, C, S, S) (forward up, left to the left, ego at the centre, ``resolution`` m/px)
+    moved with the scene: a point p of the input lands at R(angle) p + shift (shift (B, 2) metres, default 0).
+    Nearest sampling keeps class ids and palette colours exact; what comes from outside the image is 0."""
     c, s = angle.cos(), angle.sin()
-    zero = torch.zeros_like(c)
-    # output grid (x_n, y_n) = (-y, -x) / half samples the input at R(-angle) p; see docs/decisions.md
-    theta = torch.stack([torch.stack([c, -s, zero], -1), torch.stack([s, c, zero], -1)], -2)  # (B, 2, 3)
+    # grid coordinates g = M p / L with M = [[0, -1], [-1, 0]] and L the half-width in metres; the output at g
+    # samples the input at M R(-angle) (M g L - shift) / L = A g - M R(-angle) shift / L, A = [[c, -s], [s, c]]
+    # (docs/decisions.md)
+    if shift is None:
+        tx = ty = torch.zeros_like(c)
+    else:
+        half = images.shape[-1] / 2.0 * resolution
+        back = rotate_points(shift.to(c.dtype), -angle)  # R(-angle) shift, (B, 2)
+        tx, ty = back[:, 1] / half, back[:, 0] / half  # -M (x, y) = (y, x)
+    theta = torch.stack([torch.stack([c, -s, tx], -1), torch.stack([s, c, ty], -1)], -2)  # (B, 2, 3)
     grid = F.affine_grid(theta.float(), list(images.shape), align_corners=False)
     return F.grid_sample(images.float(), grid, mode="nearest", padding_mode="zeros",
                          align_corners=False).round().to(images.dtype)
 
 
+def _uniform(size: int, limit_deg: float, generator: torch.Generator | None, like: torch.Tensor) -> torch.Tensor:
+    """(size,) angles in radians, uniform in +-limit_deg."""
+    return (torch.rand(size, generator=generator) * 2 - 1).to(like.device) * math.radians(limit_deg)
+
+
 def augment_batch(batch: dict[str, torch.Tensor], config: AugmentConfig,
-                  generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
-    """A copy of a training batch with every sample turned by its own random angle."""
-    if config.rotation_deg <= 0:
-        return batch
-    size = batch["target"].shape[0]
-    limit = math.radians(config.rotation_deg)
-    angle = (torch.rand(size, generator=generator) * 2 - 1).to(batch["target"].device) * limit  # (B,)
+                  generator: torch.Generator | None = None, raster_resolution: float = 0.5) -> dict[str, torch.Tensor]:
+    """A copy of a training batch with every sample's scene turned and its plan moved, each by its own random
+    draw; the batch itself where every augmentation is off."""
+    out = batch
+    if config.rotation_deg > 0:
+        out = _rotate_scene(out, _uniform(batch["target"].shape[0], config.rotation_deg, generator, batch["target"]))
+    if config.plan_shift_m > 0 or config.plan_rotation_deg > 0:
+        out = _move_plan(out, config, generator, raster_resolution)
+    return out
+
+
+def _move_plan(batch: dict[str, torch.Tensor], config: AugmentConfig, generator: torch.Generator | None,
+               raster_resolution: float) -> dict[str, torch.Tensor]:
+    """The plan's present nodes (and the raster) moved by R(angle) p + shift; crop and target unchanged."""
+    target = batch["target"]
+    size = target.shape[0]
+    angle = _uniform(size, config.plan_rotation_deg, generator, target)  # (B,)
+    shift = (torch.randn(size, 2, generator=generator) * config.plan_shift_m).to(target.device)  # (B, 2)
+    out = dict(batch)
+
+    def moved(xy: torch.Tensor) -> torch.Tensor:  # (B, N, 2)
+        return rotate_points(xy, angle) + shift[:, None].to(xy.dtype)
+
+    for key in ("plan", "plan_xy"):  # empty slots (flags 0; all zero in "plan") stay as they are
+        if key not in batch:
+            continue
+        xy = batch[key][..., :2]
+        present = (batch["plan_flags"] > 0)[..., None] if "plan_flags" in batch else \
+            (batch[key] != 0).any(-1, keepdim=True)  # (B, N, 1)
+        out[key] = torch.cat([torch.where(present, moved(xy), xy), batch[key][..., 2:]], -1)
+    if "raster" in batch:
+        out["raster"] = rotate_images(batch["raster"], angle, shift, raster_resolution)
+    return out
+
+
+def _rotate_scene(batch: dict[str, torch.Tensor], angle: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Crop, plan, raster and target of each sample turned by angle (B,) about the ego."""
     out = dict(batch)
     out["semantic"] = rotate_images(batch["semantic"][:, None], angle)[:, 0]
     out["target"] = rotate_points(batch["target"], angle)

@@ -53,7 +53,7 @@ class TrajectoryModule(L.LightningModule):
                    provenance=provenance or {})
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
-        batch = augment_batch(batch, self.augment_config)
+        batch = augment_batch(batch, self.augment_config, raster_resolution=self.model_config.raster_resolution)
         out = self.net(batch)
         if not torch.isfinite(out["loss"]):  # stop before the optimizer step writes NaN into the weights
             raise TridentError(f"training stopped: non-finite loss {out['loss'].item()} at step {self.global_step} "
