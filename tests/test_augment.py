@@ -94,3 +94,19 @@ def test_a_shifted_raster_cell_follows_its_point() -> None:
     r2, c2 = ego_to_pixel(moved.numpy(), size, r)
     out = rotate_images(image, angle, shift, r)[0]
     assert (out[:, r2, c2] == 200).all() and int((out[0] == 200).sum()) in range(4, 16)
+
+
+def test_the_opencv_warp_is_grid_samples_nearest_warp() -> None:
+    """On a CPU the images are warped by OpenCV; it reads the same input pixels as grid_sample's nearest warp (the
+    path for other devices) but for ties at exactly half a pixel, on blocky class maps, with and without a shift."""
+    from tridentnet.training.augment import _warp_cpu, _warp_grid
+
+    g = torch.Generator().manual_seed(0)
+    blocks = torch.randint(0, 6, (6, 1, 50, 50), generator=g, dtype=torch.uint8)
+    images = blocks.repeat_interleave(8, 2).repeat_interleave(8, 3)  # (6, 1, 400, 400)
+    angle = (torch.rand(6, generator=g) - 0.5) * 0.6
+    c, s = angle.cos(), angle.sin()
+    t = (torch.rand(6, 2, generator=g) - 0.5) * 0.2
+    theta = torch.stack([torch.stack([c, -s, t[:, 0]], -1), torch.stack([s, c, t[:, 1]], -1)], -2).double()
+    same = (_warp_cpu(images, theta.numpy()) == _warp_grid(images, theta)).float().mean().item()
+    assert same > 0.9999

@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -49,9 +51,33 @@ def rotate_images(images: torch.Tensor, angle: torch.Tensor, shift: torch.Tensor
         back = rotate_points(shift.to(c.dtype), -angle)  # R(-angle) shift, (B, 2)
         tx, ty = back[:, 1] / half, back[:, 0] / half  # -M (x, y) = (y, x)
     theta = torch.stack([torch.stack([c, -s, tx], -1), torch.stack([s, c, ty], -1)], -2)  # (B, 2, 3)
+    return _warp_cpu(images, theta.double().numpy()) if images.device.type == "cpu" else _warp_grid(images, theta)
+
+
+def _warp_grid(images: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+    """The normalised affines theta (B, 2, 3) applied by ``grid_sample`` (nearest, zeros): any device."""
     grid = F.affine_grid(theta.float(), list(images.shape), align_corners=False)
     return F.grid_sample(images.float(), grid, mode="nearest", padding_mode="zeros",
                          align_corners=False).round().to(images.dtype)
+
+
+def _warp_cpu(images: torch.Tensor, theta: np.ndarray) -> torch.Tensor:
+    """``grid_sample(nearest, zeros)`` of the normalised affines theta (B, 2, 3) by OpenCV, one warp per image (a
+    few times faster on a CPU). With grid coordinates g = k p + m (pixel centres p at integers, k = 2 / S,
+    m = 1 / S - 1), the input pixel read for output pixel p is A p + (A m 1 + t - m 1) / k."""
+    size = images.shape[-1]
+    k, m = 2.0 / size, 1.0 / size - 1.0
+    a, t = theta[:, :, :2], theta[:, :, 2]  # (B, 2, 2), (B, 2)
+    offset = (a.sum(-1) * m + t - m) / k  # (B, 2)
+    batch = images.numpy()  # (B, C, S, S)
+    out = np.empty_like(batch)
+    flags = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
+    for i in range(batch.shape[0]):
+        matrix = np.concatenate([a[i], offset[i, :, None]], 1)  # (2, 3): output (col, row) -> input (col, row)
+        hwc = np.ascontiguousarray(batch[i].transpose(1, 2, 0))  # (S, S, C)
+        warped = cv2.warpAffine(hwc, matrix, (size, size), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        out[i] = warped.reshape(size, size, -1).transpose(2, 0, 1)
+    return torch.from_numpy(out)
 
 
 def _uniform(size: int, limit_deg: float, generator: torch.Generator | None, like: torch.Tensor) -> torch.Tensor:
