@@ -52,3 +52,12 @@ def recipe_part(name: str, part: str, base: Any) -> Any:
     if name not in RECIPES:
         raise TridentError(f"unknown recipe {name!r}; choose one of {', '.join(RECIPE_NAMES)}")
     return _replace(base, RECIPES[name][part])
+
+
+def recipe_augment(recipe: str) -> Any:
+    """The training augmentation of a saved recipe name ("default", "default+dropout=0.3", ...): its base
+    recipe's; none for a config made by hand ("custom")."""
+    from tridentnet.training.augment import AugmentConfig
+
+    base = recipe.split("+", 1)[0]
+    return recipe_part(base, "augment", AugmentConfig()) if base in RECIPES else AugmentConfig()

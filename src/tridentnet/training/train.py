@@ -23,6 +23,7 @@ from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataModule
 from tridentnet.models import ModelConfig
 from tridentnet.models.io import save_model
+from tridentnet.models.recipes import recipe_augment
 from tridentnet.training.augment import AugmentConfig
 from tridentnet.training.module import OptimConfig, TrajectoryModule, loader_for, read_checkpoint
 
@@ -146,7 +147,10 @@ def _check_same_run(resume: Path, hparams: dict[str, Any], model: ModelConfig, o
 def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config: TrainConfig,
           loader: LoaderConfig | None = None, cache_dir: Path | None = None, resume: Path | None = None,
           extra_callbacks: list[Any] | None = None, augment: AugmentConfig | None = None) -> dict[str, Any]:
-    """Train and return a summary (best checkpoint, its val metrics)."""
+    """Train and return a summary (best checkpoint, its val metrics). ``augment`` None: the augmentation of the
+    recipe the model config was made from (``model.recipe``), none for a custom config."""
+    if augment is None:
+        augment = recipe_augment(model.recipe)
     previous = out / "checkpoints"
     if resume is None and previous.is_dir() and any(previous.iterdir()):
         raise TridentError(f"{out}: holds a previous run; choose a new --out, or continue it with "
@@ -158,7 +162,7 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config:
             raise TridentError(f"{resume}: holds a {resumed.name} model, not {model.name}")
         if "optimizer_states" not in raw:
             raise TridentError(f"{resume}: holds weights only; resume from RUN/checkpoints/last.ckpt")
-        _check_same_run(resume, raw["hyper_parameters"], model, optim, augment or AugmentConfig(),
+        _check_same_run(resume, raw["hyper_parameters"], model, optim, augment,
                         loader_for(model, loader))
     logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
     for noise in (".*LeafSpec.*", ".*smaller than the logging interval.*", ".*does not have many workers.*"):
