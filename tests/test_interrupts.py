@@ -111,3 +111,26 @@ def test_two_processes_building_one_cache_at_once(fixture_dataset: Path, tmp_pat
     assert len(folders) == 1 and folders[0].startswith("test-"), folders
     assert (cache / folders[0] / "info.json").exists()
     assert (tmp_path / "0.png").read_bytes() == (tmp_path / "1.png").read_bytes()
+
+
+def test_a_lost_ctrl_c_still_stops_training_at_the_next_batch() -> None:
+    """SIGINT during a __del__ raises a KeyboardInterrupt that Python drops; the callback's flag survives it and
+    the next batch end raises again, from the training loop. Its handler is in place only while training."""
+    import pytest
+
+    from tridentnet.training.train import CtrlC
+
+    before = signal.getsignal(signal.SIGINT)
+    callback = CtrlC()
+    callback.on_fit_start(None, None)  # type: ignore[arg-type]
+    handler = signal.getsignal(signal.SIGINT)
+    assert handler is not before
+    try:
+        handler(signal.SIGINT, None)  # type: ignore[operator, misc]
+    except KeyboardInterrupt:
+        pass  # what a __del__ does with it
+    assert callback.requested
+    with pytest.raises(KeyboardInterrupt):
+        callback.on_train_batch_end()
+    callback.restore()
+    assert signal.getsignal(signal.SIGINT) is before
