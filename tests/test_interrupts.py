@@ -113,15 +113,17 @@ def test_two_processes_building_one_cache_at_once(fixture_dataset: Path, tmp_pat
     assert (tmp_path / "0.png").read_bytes() == (tmp_path / "1.png").read_bytes()
 
 
-def test_a_lost_ctrl_c_still_stops_training_at_the_next_batch() -> None:
-    """SIGINT during a __del__ raises a KeyboardInterrupt that Python drops; the callback's flag survives it and
-    the next batch end raises again, from the training loop. Its handler is in place only while training."""
+def test_a_lost_ctrl_c_still_stops_at_the_next_check() -> None:
+    """SIGINT during a __del__ raises a KeyboardInterrupt that Python drops; CtrlC's flag survives it and the
+    next check (a training batch end, a generated batch of drives) raises again. Its handler is in place only
+    while installed."""
     import pytest
 
-    from tridentnet.training.train import CtrlC
+    from tridentnet.interrupts import CtrlC
+    from tridentnet.training.train import CtrlCCallback
 
     before = signal.getsignal(signal.SIGINT)
-    callback = CtrlC()
+    callback = CtrlCCallback()
     callback.on_fit_start(None, None)  # type: ignore[arg-type]
     handler = signal.getsignal(signal.SIGINT)
     assert handler is not before
@@ -129,8 +131,12 @@ def test_a_lost_ctrl_c_still_stops_training_at_the_next_batch() -> None:
         handler(signal.SIGINT, None)  # type: ignore[operator, misc]
     except KeyboardInterrupt:
         pass  # what a __del__ does with it
-    assert callback.requested
+    assert callback.ctrl_c.requested
     with pytest.raises(KeyboardInterrupt):
         callback.on_train_batch_end()
-    callback.restore()
+    callback.on_fit_end(None, None)  # type: ignore[arg-type]
+    assert signal.getsignal(signal.SIGINT) is before
+    quiet = CtrlC().install()
+    quiet.check()  # no SIGINT: nothing raised
+    quiet.restore()
     assert signal.getsignal(signal.SIGINT) is before

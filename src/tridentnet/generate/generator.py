@@ -29,6 +29,7 @@ from tridentnet.data.scan import scan_segments
 from tridentnet.drive.config import DriveConfig
 from tridentnet.drive.simulator import simulate, tightest_radius_ahead
 from tridentnet.generate.samples import SampleConfig, drive_labels, road_raster, write_drive
+from tridentnet.interrupts import CtrlC
 from tridentnet.maps import ODBL_NOTICE
 from tridentnet.osm.ingest import RoadMap, read_map
 from tridentnet.osm.planner import Planner, Route
@@ -191,15 +192,19 @@ def generate(map_path: Path, out: Path, config: GeneratorConfig, workers: int = 
     (out / INCOMPLETE_MARK).write_text("tridentnet generate is writing this dataset\n")
     staging = out / ".staging"
     counts: dict[str, dict[str, int]] = {}
+    ctrl_c = CtrlC().install()
     try:
         with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
                                  initargs=(str(map_path), config)) as pool:
             for split in SPLITS:
                 counts[split] = _generate_split(pool, split, config.samples[split], out, staging, split_rule,
-                                                workers)
+                                                workers, ctrl_c)
+            ctrl_c.check()
     except BaseException:
         shutil.rmtree(out, ignore_errors=True)  # nothing half-written that looks complete
         raise
+    finally:
+        ctrl_c.restore()
     shutil.rmtree(staging, ignore_errors=True)
     meta = {
         "format": "tridentnet",
@@ -221,10 +226,11 @@ def generate(map_path: Path, out: Path, config: GeneratorConfig, workers: int = 
 
 
 def _generate_split(pool: ProcessPoolExecutor, split: str, wanted: int, out: Path, staging: Path,
-                    split_rule: RegionSplit, workers: int) -> dict[str, int]:
+                    split_rule: RegionSplit, workers: int, ctrl_c: CtrlC) -> dict[str, int]:
     have, drives, k, empty = 0, 0, 0, 0
     with tqdm(total=wanted, desc=f"generate {split}", unit="sample", disable=None) as bar:
         while have < wanted:
+            ctrl_c.check()  # a Ctrl-C whose KeyboardInterrupt was lost inside the pool's bookkeeping
             batch = [(split, k + j, str(staging / f"{split}-{k + j:05d}"), split_rule) for j in range(workers)]
             k += len(batch)
             for kk, n in pool.map(_generate_drive, batch):

@@ -5,8 +5,6 @@ from __future__ import annotations
 import json
 import logging
 import random
-import signal
-import threading
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +21,7 @@ from tridentnet import TridentError, __version__
 from tridentnet.config import to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataModule
+from tridentnet.interrupts import CtrlC
 from tridentnet.models import ModelConfig
 from tridentnet.models.io import save_model
 from tridentnet.models.recipes import recipe_augment
@@ -96,37 +95,21 @@ class LastCheckpoint(ModelCheckpoint):
     most one epoch (its own class: its own state key, even when --checkpoint-every is 1)."""
 
 
-class CtrlC(L.Callback):
-    """Ctrl-C stops training even where Python loses the KeyboardInterrupt.
-
-    Python raises KeyboardInterrupt at whatever bytecode runs when SIGINT arrives; inside a ``__del__`` or a
-    weakref callback (a checkpoint being written, tensors being freed) it is printed and dropped, and training
-    went on. While training, SIGINT also sets a flag, and the next batch end raises KeyboardInterrupt from the
-    loop itself, where Lightning's graceful shutdown handles it. The previous handler is restored afterwards."""
+class CtrlCCallback(L.Callback):
+    """Training stops on Ctrl-C even where Python loses the KeyboardInterrupt (tridentnet.interrupts): the next
+    batch end raises again from the loop, where Lightning's graceful shutdown handles it."""
 
     def __init__(self) -> None:
-        self.requested = False
-        self._previous: Any = None
-
-    def _handle(self, signum: int, frame: Any) -> None:
-        self.requested = True
-        signal.default_int_handler(signum, frame)  # raises KeyboardInterrupt here, as Python would
+        self.ctrl_c = CtrlC()
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handle)
+        self.ctrl_c.install()
 
     def on_train_batch_end(self, *args: Any, **kwargs: Any) -> None:
-        if self.requested:
-            raise KeyboardInterrupt
+        self.ctrl_c.check()
 
     def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        self.restore()
-
-    def restore(self) -> None:
-        if self._previous is not None and threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGINT, self._previous)
-            self._previous = None
+        self.ctrl_c.restore()
 
 
 def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | None = None) -> L.Trainer:
@@ -147,7 +130,7 @@ def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | N
         strategy=config.strategy,
         precision=config.precision,  # type: ignore[arg-type]
         logger=_loggers(out),
-        callbacks=[periodic, best, last, RandomState(), CtrlC(), *(extra_callbacks or [])],
+        callbacks=[periodic, best, last, RandomState(), CtrlCCallback(), *(extra_callbacks or [])],
         limit_train_batches=config.limit_train_batches,
         limit_val_batches=config.limit_val_batches,
         log_every_n_steps=config.log_every_n_steps,
@@ -227,8 +210,8 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config:
         raise
     finally:
         for callback in trainer.callbacks:
-            if isinstance(callback, CtrlC):
-                callback.restore()
+            if isinstance(callback, CtrlCCallback):
+                callback.ctrl_c.restore()
     summary: dict[str, Any] = {"model": model.name, "epochs": trainer.current_epoch, "out": str(out)}
     best = trainer.checkpoint_callbacks[1]
     summary["best_checkpoint"] = getattr(best, "best_model_path", "")
