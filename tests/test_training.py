@@ -94,3 +94,20 @@ def test_a_resumed_run_ends_bit_identical_to_an_uninterrupted_one(fixture_datase
     resumed = torch.load(tmp_path / "resumed" / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
     assert whole.keys() == resumed.keys()
     assert all(torch.equal(whole[k], resumed[k]) for k in whole)
+
+
+def test_weight_decay_is_decoupled() -> None:
+    """--weight-decay W shrinks every weight by lr * W per step whatever its gradient (AdamW), which a zero
+    gradient shows: Adam's own update is then 0, and an L2 term added to the gradient would move the weight by
+    the full Adam step (~lr) instead of by the product lr * W * weight."""
+    from tridentnet.models import ModelConfig
+    from tridentnet.training.module import TrajectoryModule
+
+    module = TrajectoryModule.create(ModelConfig(), OptimConfig(lr=1e-2, weight_decay=0.5, schedule="constant"))
+    optimizer = module.configure_optimizers()
+    weight = module.net.cvae.prior.weight
+    before = weight.detach().clone()
+    for p in module.parameters():
+        p.grad = torch.zeros_like(p)
+    optimizer.step()
+    torch.testing.assert_close(weight.detach(), before * (1 - 1e-2 * 0.5), rtol=1e-6, atol=1e-9)

@@ -592,7 +592,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "or vegetation the off-road term charges for (recipe's: 0)")
     p.add_argument("--dropout", type=_probability, help="ablation: dropout on the conv features and the fusion "
                    "input while training (recipe's)")
-    p.add_argument("--weight-decay", type=_non_negative_float, help="ablation: Adam's L2 weight decay (recipe's)")
+    p.add_argument("--weight-decay", type=_non_negative_float,
+                   help="ablation: decoupled weight decay (AdamW; recipe's: 0)")
     p.add_argument("--rotate-deg", type=float, help="ablation: augment by random turns of up to this many degrees")
     p.add_argument("--plan-shift", type=_non_negative_float, help="augment: move each sample's plan alone by a "
                    "random offset of this standard deviation in metres (recipe's)")

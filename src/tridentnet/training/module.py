@@ -24,7 +24,7 @@ CHECKPOINT_KIND = "tridentnet"
 @dataclass(frozen=True)
 class OptimConfig:
     lr: float = 9e-4  # Adam, as the authors
-    weight_decay: float = 0.0
+    weight_decay: float = 0.0  # decoupled from the gradient (AdamW); 0 is plain Adam
     # "constant" (the authors') or "cosine": the rate decays to 0 along a cosine over the whole run, per step
     schedule: str = "constant"
 
@@ -81,7 +81,8 @@ class TrajectoryModule(L.LightningModule):
         # fused: one kernel over all parameters instead of a loop of small ops (a quarter of a CPU step)
         fused = all(p.device.type in ("cpu", "cuda") for p in self.parameters())
         optimizer = torch.optim.Adam(self.parameters(), lr=self.optim_config.lr,
-                                     weight_decay=self.optim_config.weight_decay, fused=fused)
+                                     weight_decay=self.optim_config.weight_decay, decoupled_weight_decay=True,
+                                     fused=fused)
         if self.optim_config.schedule == "constant":
             return optimizer
         steps = max(1, int(self.trainer.estimated_stepping_batches))
