@@ -594,7 +594,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "input while training (recipe's)")
     p.add_argument("--weight-decay", type=_non_negative_float,
                    help="ablation: decoupled weight decay (AdamW; recipe's: 0)")
-    p.add_argument("--rotate-deg", type=float, help="ablation: augment by random turns of up to this many degrees")
+    p.add_argument("--rotate-deg", type=_non_negative_float, help="augment: turn each scene by up to this many "
+                   "degrees (recipe's: 0, off)")
     p.add_argument("--plan-shift", type=_non_negative_float, help="augment: move each sample's plan alone by a "
                    "random offset of this standard deviation in metres (recipe's)")
     p.add_argument("--plan-rotate-deg", type=_non_negative_float, help="augment: turn each sample's plan alone "

@@ -2,7 +2,7 @@
 
 A recipe fixes the model's numerical choices (bounds, plan scaling, loss balance) and the optimiser's
 schedule. It is saved with the weights (``ModelConfig.recipe``) and reported by ``evaluate``. Every
-departure of ``default`` from ``reference`` is measured in docs/recipes.md.
+departure of ``default`` from ``reference`` is listed in docs/decisions.md and measured in results/README.md.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ RECIPES: dict[str, dict[str, Any]] = {
         "model": {"graph": {"position_scale": 10.0}, "cvae": {"bounds": "soft"},
                   "loss": {"mse_reduction": "mean", "kl_weight": 1.0}},
         "optim": {"schedule": "cosine"},
+        # not --rotate-deg 3: it won on the intersection set (3 seeds) and lost on the README main job's data
         "augment": {"rotation_deg": 0.0},
     },
 }

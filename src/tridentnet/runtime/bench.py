@@ -121,8 +121,13 @@ def bench_inference(net: TrajectoryGenerator, quick: bool, device: torch.device,
 
 
 def bench_training(config: ModelConfig, quick: bool, precision: str, cache: SplitCache) -> dict[str, float]:
-    """Samples per second of Adam steps at batch 32 with the loader's batched reads from a memory-mapped cache."""
+    """Samples per second of Adam steps at batch 32 with the loader's batched reads from a memory-mapped cache
+    and the recipe's augmentation, as a training step runs them."""
+    from tridentnet.models.recipes import recipe_augment
+    from tridentnet.training.augment import augment_batch
+
     torch.manual_seed(0)
+    augment = recipe_augment(config.recipe)
     net = build_model(config).train()
     opt = torch.optim.Adam(net.parameters(), lr=1e-4, fused=True)  # as training.module configures it
     data = TrajectoryDataset(cache, config.variant)
@@ -130,7 +135,7 @@ def bench_training(config: ModelConfig, quick: bool, precision: str, cache: Spli
     steps = 6 if quick else 30
 
     def step() -> None:
-        batch = data.__getitems__(rng.choice(len(data), 32, replace=False).tolist())
+        batch = augment_batch(data.__getitems__(rng.choice(len(data), 32, replace=False).tolist()), augment)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16-mixed"):
             loss = net(batch)["loss"]
         opt.zero_grad(set_to_none=True)
