@@ -1,6 +1,6 @@
 """Where the batch-1 time of the fastest inference path goes (results/bench.md, "What stands in the way").
 
-    .venv/bin/python results/batch1_breakdown.py        (~1 min; run it on an otherwise idle machine)
+    .venv/bin/python results/batch1_breakdown.py        (~20 s; run it on an otherwise idle machine)
 
 Times each piece of the default TridentNetV2-STPF at batch 1 on its own, median of 5 x 50 calls after a
 warm-up: the four convolutions in eager PyTorch (oneDNN) at float32 and bfloat16 with 1 and 2 threads, the

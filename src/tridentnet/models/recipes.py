@@ -24,7 +24,8 @@ RECIPES: dict[str, dict[str, Any]] = {
         "model": {"graph": {"position_scale": 10.0}, "cvae": {"bounds": "soft"},
                   "loss": {"mse_reduction": "mean", "kl_weight": 1.0}},
         "optim": {"schedule": "cosine"},
-        # not --rotate-deg 3: it won on the intersection set (3 seeds) and lost on the README main job's data
+        # not --rotate-deg 3: it gained DAC_FULL on both acceptance sets (3 seeds each) and lost it on the
+        # README main job's data, which must beat following the plan (results/README.md)
         "augment": {"rotation_deg": 0.0},
     },
 }
