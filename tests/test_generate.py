@@ -208,3 +208,56 @@ def test_an_unfinished_generation_is_refused_not_misread(nominal: Path, tmp_path
     (killed / INCOMPLETE_MARK).write_text("")  # ... and the generator's mark
     with pytest.raises(TridentError, match="did not finish"):
         open_split(killed, "train", LoaderConfig(), tmp_path / "cache")
+
+
+def test_warp_map_moves_every_point_about_the_centre(town: Path) -> None:
+    from tridentnet.osm.ingest import read_map
+    from tridentnet.osm.warp import warp_map
+
+    road_map = read_map(town)
+    matrix = np.array([[2.0, 0.0], [0.0, 0.5]])  # twice as wide, half as tall
+    warped = warp_map(road_map, matrix)
+    lo, hi = road_map.bounds()
+    centre = (lo + hi) / 2
+    node = next(iter(road_map.xy))
+    dx, dy = road_map.xy[node] - centre
+    assert np.allclose(warped.xy[node], centre + [2.0 * dx, 0.5 * dy])
+    a, b, attrs = next(iter(road_map.graph.edges(data=True)))
+    ex, ey = road_map.xy[b] - road_map.xy[a]
+    assert warped.graph.edges[a, b]["length"] == pytest.approx(np.hypot(2.0 * ex, 0.5 * ey))
+    assert warped.graph.edges[a, b]["lanes"] == attrs["lanes"] and set(warped.graph) == set(road_map.graph)
+    if road_map.sidewalks:
+        sx, sy = road_map.sidewalks[0][0] - centre
+        assert np.allclose(warped.sidewalks[0][0], centre + [2.0 * sx, 0.5 * sy])
+    assert np.allclose(road_map.xy[node] - centre, [dx, dy])  # the original is untouched
+
+
+def test_random_stretch_stays_within_its_amount() -> None:
+    from tridentnet.osm.warp import random_stretch
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        m = random_stretch(rng, 0.2)
+        assert np.allclose(m, m.T)  # a pure stretch: no rotation, no mirror
+        assert ((np.linalg.eigvalsh(m) >= 0.8 - 1e-9) & (np.linalg.eigvalsh(m) <= 1.2 + 1e-9)).all()
+
+
+def test_warped_training_drives_leave_the_test_split_alone(town: Path, tmp_path: Path) -> None:
+    """--warps spreads the training drives over stretched maps, inside the training region of the map as it is;
+    the test split is byte for byte the one without warps."""
+    from tridentnet.osm.ingest import read_map
+
+    plain, warped = tmp_path / "plain", tmp_path / "warped"
+    generate(town, plain, preset_config("nominal", 80, seed=3, sample_every=8), workers=1)
+    generate(town, warped, preset_config("nominal", 80, seed=3, sample_every=8, warps=2), workers=2)
+    assert _digest(plain / "test") == _digest(warped / "test")
+    assert _digest(plain / "train") != _digest(warped / "train")
+    meta = json.loads((warped / "meta.json").read_text())
+    assert meta["generator"]["config"]["warps"] == 2
+    routes = [json.loads(f.read_text()) for f in sorted((warped / "train").glob("*/route.json"))]
+    assert any("map_warp" in r for r in routes) and any("map_warp" not in r for r in routes)
+    road_map, split = read_map(town), meta["split"]
+    axis = 0 if split["axis"] == "east" else 1
+    for r in routes:  # every node of every training route in the training region of the unstretched map
+        coords = road_map.node_xy(r["osm_nodes"])[:, axis]
+        assert (coords < split["threshold_m"] - split["buffer_m"]).all()

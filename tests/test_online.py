@@ -27,7 +27,7 @@ def drives(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     town = folder / "town.osm"
     write_town(town, TownConfig(blocks_x=4, blocks_y=4, seed=2))
     config = preset_config("nominal", 60, 0)
-    config = dataclasses.replace(config, samples={"train": 30, "test": 30})
+    config = dataclasses.replace(config, samples={"train": 60, "test": 30})
     generate(town, folder / "data", config, workers=1)
     return town, folder / "data"
 
@@ -140,3 +140,21 @@ def test_replay_a_new_drive_between_two_points(drives: tuple[Path, Path], model_
     assert report["frames"] > 20 and report["scores"]["samples"] > 0
     assert main(["replay", "--map", str(town), "--checkpoint", str(model_file)]) == 2
     assert "give --data" in capsys.readouterr().err
+
+
+def test_replay_of_a_drive_on_a_stretched_map_gives_its_dataset_crops(model_file: Path, tmp_path: Path) -> None:
+    """A training drive of `generate --warps` ran on a stretched copy of the map; replay finds the stretch in
+    its route.json and rebuilds the same crops."""
+    from tridentnet.runtime.replay import replay
+
+    town = tmp_path / "town.osm"
+    write_town(town, TownConfig(blocks_x=4, blocks_y=4, seed=2))
+    config = dataclasses.replace(preset_config("nominal", 60, 0, sample_every=16, warps=1),
+                                 samples={"train": 60, "test": 30})
+    generate(town, tmp_path / "data", config, workers=1)
+    warped = [f.parent.name for f in sorted((tmp_path / "data" / "train").glob("*/route.json"))
+              if "map_warp" in json.loads(f.read_text())]
+    assert warped
+    result = replay(tridentnet.load(model_file), read_map(town), tmp_path / "data", f"train/{warped[0]}",
+                    cache_dir=tmp_path / "cache", progress=False)
+    assert result["scores"]["samples"] > 0 and result["scores"]["crops_equal_to_dataset"] == 1.0

@@ -33,6 +33,7 @@ from tridentnet.interrupts import CtrlC
 from tridentnet.maps import ODBL_NOTICE
 from tridentnet.osm.ingest import RoadMap, read_map
 from tridentnet.osm.planner import Planner, Route
+from tridentnet.osm.warp import random_stretch, warp_map
 from tridentnet.world.config import WorldConfig
 from tridentnet.world.render import build_world
 
@@ -52,12 +53,17 @@ class GeneratorConfig:
     # metres between the train and test regions: more than a crop (57 m to its corner) or the baseline's
     # raster (71 m) can see, so no test crop shows a place a training crop showed
     split_buffer_m: float = 75.0
+    # training drives spread over the map and this many stretched copies of it (osm.warp): junction angles and
+    # block lengths the one city does not have; test drives always run on the map as it is
+    warps: int = 0
+    warp_amount: float = 0.2  # stretch factors in [1 - amount, 1 + amount]: up to 23° off square
     world: WorldConfig = field(default_factory=WorldConfig)
     drive: DriveConfig = field(default_factory=DriveConfig)
     sample: SampleConfig = field(default_factory=SampleConfig)
 
 
-def preset_config(preset: str, samples: int | None = None, seed: int = 0, sample_every: int = 1) -> GeneratorConfig:
+def preset_config(preset: str, samples: int | None = None, seed: int = 0, sample_every: int = 1,
+                  warps: int = 0) -> GeneratorConfig:
     if preset not in PRESETS:
         raise TridentError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
     train, test = PRESETS[preset]
@@ -68,8 +74,10 @@ def preset_config(preset: str, samples: int | None = None, seed: int = 0, sample
         test = samples - train
     if sample_every < 1:
         raise TridentError("--sample-every must be at least 1")
+    if warps < 0:
+        raise TridentError("--warps must be 0 or more")
     return GeneratorConfig(preset=preset, samples={"train": train, "test": test}, seed=seed,
-                           sample_every=sample_every, world=WorldConfig(seed=seed))
+                           sample_every=sample_every, warps=warps, world=WorldConfig(seed=seed))
 
 
 @dataclass(frozen=True)
@@ -97,30 +105,48 @@ class RegionSplit:
                 "buffer_m": self.buffer, "train": "below the threshold", "test": "above the threshold"}
 
 
-# ---- worker state: each process reads the map and renders the world once --------------------------------
+# ---- worker state: each process reads the map once and renders each world it drives in once ---------------
 _STATE: dict[str, Any] = {}
 
 
 def _init_worker(map_path: str, config: GeneratorConfig) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: it removes the output
-    road_map = read_map(map_path)
-    world = build_world(road_map, config.world)
-    lo, hi = road_map.bounds()
-    margin = config.world.margin
-    origin = np.array([lo[0] - margin, hi[1] + margin])
-    r = config.sample.raster_resolution
-    shape = (int(math.ceil((hi[1] - lo[1] + 2 * margin) / r)), int(math.ceil((hi[0] - lo[0] + 2 * margin) / r)))
-    _STATE.update(map=road_map, world=world, planner=Planner(road_map), config=config,
-                  raster_origin=origin, roads=road_raster(road_map, origin, shape, config.sample))
+    _STATE.update(base=read_map(map_path), config=config, variants={})
 
 
-def _pick_route(split: str, k: int, split_rule: RegionSplit) -> Route | None:
-    road_map: RoadMap = _STATE["map"]
+def variant_matrix(config: GeneratorConfig, variant: int) -> np.ndarray | None:
+    """The stretch (2, 2) of map variant ``variant`` (0: the map as it is, None)."""
+    if variant == 0:
+        return None
+    return random_stretch(np.random.default_rng([config.seed, 7, variant]), config.warp_amount)
+
+
+def _variant(variant: int) -> dict[str, Any]:
+    """Map, world, planner and road raster of one map variant, built on first use."""
+    if variant not in _STATE["variants"]:
+        config: GeneratorConfig = _STATE["config"]
+        matrix = variant_matrix(config, variant)
+        road_map = _STATE["base"] if matrix is None else warp_map(_STATE["base"], matrix)
+        lo, hi = road_map.bounds()
+        margin = config.world.margin
+        origin = np.array([lo[0] - margin, hi[1] + margin])
+        r = config.sample.raster_resolution
+        shape = (int(math.ceil((hi[1] - lo[1] + 2 * margin) / r)), int(math.ceil((hi[0] - lo[0] + 2 * margin) / r)))
+        _STATE["variants"][variant] = dict(
+            map=road_map, world=build_world(road_map, config.world), planner=Planner(road_map), matrix=matrix,
+            raster_origin=origin, roads=road_raster(road_map, origin, shape, config.sample))
+    return _STATE["variants"][variant]
+
+
+def _pick_route(split: str, k: int, split_rule: RegionSplit, state: dict[str, Any]) -> Route | None:
+    """A route of drive k in ``split``'s region (judged on the map as it is, whatever variant drives it)."""
+    base: RoadMap = _STATE["base"]
+    road_map: RoadMap = state["map"]
     config: GeneratorConfig = _STATE["config"]
-    planner: Planner = _STATE["planner"]
+    planner: Planner = state["planner"]
     rng = np.random.default_rng([config.seed, SPLITS.index(split), k])
-    ids = np.array(sorted(road_map.xy))
-    region = split_rule.region(road_map.node_xy(list(ids)))
+    ids = np.array(sorted(base.xy))
+    region = split_rule.region(base.node_xy(list(ids)))
     candidates = ids[region == split]
     if len(candidates) < 2:  # no route can start and end in this region
         return None
@@ -139,7 +165,7 @@ def _pick_route(split: str, k: int, split_rule: RegionSplit) -> Route | None:
         except TridentError:
             continue
         if (config.min_route_m <= route.length <= config.max_route_m
-                and (split_rule.region(route.xy) == split).all()):
+                and (split_rule.region(base.node_xy(route.nodes)) == split).all()):
             return route
     return None
 
@@ -148,20 +174,21 @@ def _generate_drive(task: tuple[str, int, str, RegionSplit]) -> tuple[int, int]:
     """Simulate drive k of a split into ``tmp``; returns (k, samples it holds)."""
     split, k, tmp, split_rule = task
     config: GeneratorConfig = _STATE["config"]
-    route = _pick_route(split, k, split_rule)
+    state = _variant(k % (config.warps + 1) if split == "train" else 0)  # test drives: the map as it is
+    route = _pick_route(split, k, split_rule, state)
     if route is None:
         return k, 0
     seed = int(np.random.SeedSequence([config.seed, SPLITS.index(split), k, 1]).generate_state(1)[0])
-    drive = simulate(_STATE["map"], _STATE["world"], route, config.drive, seed=seed)
-    labels = drive_labels(_STATE["map"], route, drive, config.sample.horizon_m)
+    drive = simulate(state["map"], state["world"], route, config.drive, seed=seed)
+    labels = drive_labels(state["map"], route, drive, config.sample.horizon_m)
     is_sample = np.ones(len(drive.time), bool)
     if config.preset == "intersection":
         is_sample = np.array([junction != "none" for _, junction in labels])
     is_sample &= np.arange(len(is_sample)) % config.sample_every == 0
     # a future no car could drive (a bend tighter than the turning radius) is no ground truth
     is_sample &= tightest_radius_ahead(drive, config.sample.horizon_m + 3.0) >= config.drive.min_turn_radius - 1e-6
-    write_drive(Path(tmp), _STATE["map"], _STATE["world"], route, drive, is_sample, _STATE["roads"],
-                _STATE["raster_origin"], config.sample, labels)
+    write_drive(Path(tmp), state["map"], state["world"], route, drive, is_sample, state["roads"],
+                state["raster_origin"], config.sample, labels, map_warp=state["matrix"])
     return k, len(_loader_samples(Path(tmp)))
 
 

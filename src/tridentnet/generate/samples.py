@@ -128,7 +128,7 @@ def junction_label(road_map: RoadMap, route: Route, route_s: np.ndarray, s_now: 
 
 def write_drive(out: Path, road_map: RoadMap, world: World, route: Route, drive: Drive, is_sample: np.ndarray,
                 roads: np.ndarray, raster_origin: np.ndarray, config: SampleConfig, labels: list[tuple[str, str]],
-                ) -> None:
+                map_warp: np.ndarray | None = None) -> None:
     """Write every frame of a drive to ``out``: graphs/<i>.json for all, and for samples semantic/ and routed/."""
     nodes, feats, index = plan_nodes(road_map, route, config.max_node_spacing)
     # arc position of every plan node along the drive: a route that passes a place twice (a U-turn at a dead
@@ -138,7 +138,11 @@ def write_drive(out: Path, road_map: RoadMap, world: World, route: Route, drive:
     for folder in ("graphs", "semantic", "routed"):
         (out / folder).mkdir(parents=True, exist_ok=True)
     # the route as OSM node ids: what `tridentnet replay` drives again through the online generator
-    (out / ROUTE_FILE).write_text(json.dumps({"osm_nodes": [int(n) for n in route.nodes]}))
+    # (and, for a drive on a stretched copy of the map, the stretch: osm.warp)
+    record: dict[str, Any] = {"osm_nodes": [int(n) for n in route.nodes]}
+    if map_warp is not None:
+        record["map_warp"] = np.asarray(map_warp).tolist()
+    (out / ROUTE_FILE).write_text(json.dumps(record))
     for i in range(len(drive.time)):
         graph = plan_graph(nodes, nodes_s, feats, drive.gps[i], float(drive.path_s[i]), config)
         graph.update(_frame_record(road_map, drive, i, bool(is_sample[i]), labels[i]))

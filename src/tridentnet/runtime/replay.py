@@ -29,6 +29,7 @@ from tridentnet.generate.samples import ROUTE_FILE, SampleConfig
 from tridentnet.metrics.functional import displacement_errors, drivable_area_compliance
 from tridentnet.osm.ingest import RoadMap
 from tridentnet.osm.planner import Route
+from tridentnet.osm.warp import warp_map
 from tridentnet.runtime.online import OnlineConfig, OnlineGenerator, SemanticSource
 from tridentnet.world.config import WorldConfig
 from tridentnet.world.render import World, build_world
@@ -106,6 +107,10 @@ def replay(model: Model, road_map: RoadMap, data: Path, segment: str, *, realtim
     if not name or not (folder / "graphs").is_dir():
         raise TridentError(f"{folder}: no such segment; give --segment SPLIT/NAME (e.g. test/0003)")
     meta = DatasetMeta.load(data)
+    route_file = folder / ROUTE_FILE
+    warp = json.loads(route_file.read_text()).get("map_warp") if route_file.is_file() else None
+    if warp is not None:  # a training drive of `generate --warps`: it ran on a stretched copy of the map
+        road_map = warp_map(road_map, np.asarray(warp, np.float64))
     world, sample_config = dataset_world(meta, road_map)
     route, frames = read_frames(folder, road_map)
     online = OnlineGenerator(model, road_map, semantic or world, route=route,
