@@ -244,16 +244,17 @@ def test_random_stretch_stays_within_its_amount() -> None:
 
 def test_warped_training_drives_leave_the_test_split_alone(town: Path, tmp_path: Path) -> None:
     """--warps spreads the training drives over stretched maps, inside the training region of the map as it is;
-    the test split is byte for byte the one without warps."""
+    the test split is byte for byte the one without warps (and without --train-samples)."""
     from tridentnet.osm.ingest import read_map
 
     plain, warped = tmp_path / "plain", tmp_path / "warped"
     generate(town, plain, preset_config("nominal", 80, seed=3, sample_every=8), workers=1)
-    generate(town, warped, preset_config("nominal", 80, seed=3, sample_every=8, warps=2), workers=2)
+    # and a larger training split (--train-samples) moves neither the split line nor the test split
+    generate(town, warped, preset_config("nominal", 80, seed=3, sample_every=8, warps=2, train_samples=90), workers=2)
     assert _digest(plain / "test") == _digest(warped / "test")
-    assert _digest(plain / "train") != _digest(warped / "train")
     meta = json.loads((warped / "meta.json").read_text())
-    assert meta["generator"]["config"]["warps"] == 2
+    assert meta["generator"]["config"]["warps"] == 2 and meta["counts"]["train"]["samples"] == 90
+    assert meta["split"] == json.loads((plain / "meta.json").read_text())["split"]
     routes = [json.loads(f.read_text()) for f in sorted((warped / "train").glob("*/route.json"))]
     assert any("map_warp" in r for r in routes) and any("map_warp" not in r for r in routes)
     road_map, split = read_map(town), meta["split"]

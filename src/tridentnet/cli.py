@@ -359,7 +359,7 @@ def cmd_generate(args: argparse.Namespace) -> None:
         print(f"{out}: an unfinished generation (killed?); starting it again", file=sys.stderr)
         shutil.rmtree(out)
     _new_folder(out)
-    config = preset_config(args.preset, args.samples, args.seed, args.sample_every, args.warps)
+    config = preset_config(args.preset, args.samples, args.seed, args.sample_every, args.warps, args.train_samples)
     meta = generate(resolve_map(args.map), Path(args.out), config, workers=args.workers)
     counts = ", ".join(f"{split} {c['samples']} samples in {c['drives']} drives" for split, c in meta["counts"].items())
     print(f"wrote {args.out}: {counts}")
@@ -544,6 +544,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--sample-every", type=_positive_int, default=1,
                    help="every n-th 10 Hz frame is a sample (fewer near copies); the rest only carry poses")
+    p.add_argument("--train-samples", type=_positive_int,
+                   help="the training split's size alone (the test split and the region split stay as they are)")
     p.add_argument("--warps", type=_non_negative_int, default=0,
                    help="spread the training drives over the map and this many stretched copies of it (new junction "
                         "angles from the same streets); test drives stay on the map as it is (default: 0)")

@@ -57,13 +57,17 @@ class GeneratorConfig:
     # block lengths the one city does not have; test drives always run on the map as it is
     warps: int = 0
     warp_amount: float = 0.2  # stretch factors in [1 - amount, 1 + amount]: up to 23° off square
+    # the share of road nodes on the training side of the split line (None: the training share of the samples)
+    split_fraction: float | None = None
     world: WorldConfig = field(default_factory=WorldConfig)
     drive: DriveConfig = field(default_factory=DriveConfig)
     sample: SampleConfig = field(default_factory=SampleConfig)
 
 
 def preset_config(preset: str, samples: int | None = None, seed: int = 0, sample_every: int = 1,
-                  warps: int = 0) -> GeneratorConfig:
+                  warps: int = 0, train_samples: int | None = None) -> GeneratorConfig:
+    """The preset's config. ``train_samples`` replaces the training split's size alone: the test split and the
+    line between the regions stay where the preset (or ``samples``) puts them."""
     if preset not in PRESETS:
         raise TridentError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
     train, test = PRESETS[preset]
@@ -76,8 +80,14 @@ def preset_config(preset: str, samples: int | None = None, seed: int = 0, sample
         raise TridentError("--sample-every must be at least 1")
     if warps < 0:
         raise TridentError("--warps must be 0 or more")
+    fraction = None
+    if train_samples is not None:
+        if train_samples < 1:
+            raise TridentError("--train-samples must be at least 1")
+        fraction, train = train / (train + test), train_samples
     return GeneratorConfig(preset=preset, samples={"train": train, "test": test}, seed=seed,
-                           sample_every=sample_every, warps=warps, world=WorldConfig(seed=seed))
+                           sample_every=sample_every, warps=warps, split_fraction=fraction,
+                           world=WorldConfig(seed=seed))
 
 
 @dataclass(frozen=True)
@@ -212,8 +222,8 @@ def generate(map_path: Path, out: Path, config: GeneratorConfig, workers: int = 
     if out.exists() and any(out.iterdir()):
         raise TridentError(f"{out}: exists and is not empty; choose a new folder")
     road_map = read_map(map_path)
-    total = sum(config.samples.values())
-    split_rule = RegionSplit.for_map(road_map, config.samples["train"] / total, config.split_buffer_m)
+    fraction = config.split_fraction or config.samples["train"] / sum(config.samples.values())
+    split_rule = RegionSplit.for_map(road_map, fraction, config.split_buffer_m)
     workers = workers or min(os.cpu_count() or 1, 8)
     out.mkdir(parents=True, exist_ok=True)
     (out / INCOMPLETE_MARK).write_text("tridentnet generate is writing this dataset\n")
