@@ -3,23 +3,30 @@
 # the embedded Helsinki map (a sample every 8 frames), TridentNetV2-STPF, EPOCHS epochs, seeds 0..2 with the
 # default recipe and seed 0 with the reference recipe; every run evaluated on its test split, then the seeds
 # aggregated.   bash results/acceptance.sh [OUT] [EPOCHS]    (2-core CPU: ~1 min an epoch on the nominal set)
+# STRETCHED=1: the same test splits, four times the training drives, spread over the map and three stretched
+# copies of it (generate --warps 3 --train-samples; results/README.md, "Stretched maps"); ~4x the time an epoch
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-runs/acceptance}
 EPOCHS=${2:-15}
 T=.venv/bin/tridentnet
+SUFFIX=""; declare -A MORE=([nominal]="" [intersection]="")
+if [ "${STRETCHED:-0}" = 1 ]; then
+  SUFFIX="-w3x4"; MORE=([nominal]="--warps 3 --train-samples 24512" [intersection]="--warps 3 --train-samples 11696")
+fi
 for preset in nominal intersection; do
-  [ -f data/$preset-every8/meta.json ] || $T generate --map helsinki --out data/$preset-every8 --preset $preset \
-      --sample-every 8 --seed 0
+  # shellcheck disable=SC2086
+  [ -f data/$preset-every8$SUFFIX/meta.json ] || $T generate --map helsinki --out data/$preset-every8$SUFFIX \
+      --preset $preset --sample-every 8 --seed 0 ${MORE[$preset]}
 done
 run() {  # preset, recipe, seed
   local dir="$OUT/$1-$2-seed$3"
   [ -f "$dir/eval.json" ] && return 0
   if [ -f "$dir/checkpoints/last.ckpt" ]; then resume=(--resume "$dir/checkpoints/last.ckpt"); mv "$dir" "$dir.part"
     resume=(--resume "$dir.part/checkpoints/last.ckpt"); else resume=(); fi
-  $T train --data data/$1-every8 --recipe "$2" --seed "$3" --epochs "$EPOCHS" --out "$dir" --cache-dir data/cache \
+  $T train --data data/$1-every8$SUFFIX --recipe "$2" --seed "$3" --epochs "$EPOCHS" --out "$dir" --cache-dir data/cache \
       --accelerator cpu --devices 1 "${resume[@]}"
-  $T evaluate --checkpoint "$dir/checkpoints/best.ckpt" --data data/$1-every8 --cache-dir data/cache \
+  $T evaluate --checkpoint "$dir/checkpoints/best.ckpt" --data data/$1-every8$SUFFIX --cache-dir data/cache \
       --json "$dir/eval.json"
 }
 for job in ${JOBS:-nominal:default:0 nominal:reference:0 intersection:default:0 nominal:default:1 \
