@@ -113,6 +113,17 @@ def test_generate_refuses_a_non_empty_folder(town: Path, tmp_path: Path) -> None
     assert WorldConfig().resolution == 0.2
 
 
+def test_generate_follows_a_link_to_a_folder_not_made_yet(town: Path, tmp_path: Path) -> None:
+    from tridentnet import TridentError
+
+    (tmp_path / "link").symlink_to(tmp_path / "scratch" / "set")
+    generate(town, tmp_path / "link", preset_config("nominal", 30), workers=1)
+    assert (tmp_path / "scratch" / "set" / "meta.json").is_file()
+    (tmp_path / "file").write_text("not a folder")
+    with pytest.raises(TridentError, match="cannot create the folder"):
+        generate(town, tmp_path / "file" / "set", preset_config("nominal", 30), workers=1)
+
+
 def _circumradius(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Radius of the circle through three points (..., 2), from the triangle's sides and area."""
     ab, bc, ca = (np.linalg.norm(x, axis=-1) for x in (b - a, c - b, a - c))

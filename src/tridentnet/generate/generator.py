@@ -225,7 +225,10 @@ def generate(map_path: Path, out: Path, config: GeneratorConfig, workers: int = 
     fraction = config.split_fraction or config.samples["train"] / sum(config.samples.values())
     split_rule = RegionSplit.for_map(road_map, fraction, config.split_buffer_m)
     workers = workers or min(os.cpu_count() or 1, 8)
-    out.mkdir(parents=True, exist_ok=True)
+    try:  # resolved first, so that a link to a folder not made yet (data/x -> /scratch/x) is followed
+        out.resolve().mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise TridentError(f"{out}: cannot create the folder: {err.strerror}") from err
     (out / INCOMPLETE_MARK).write_text("tridentnet generate is writing this dataset\n")
     staging = out / ".staging"
     counts: dict[str, dict[str, int]] = {}
