@@ -1,5 +1,6 @@
 """Markdown rows of evaluation reports: python results/table.py NAME=eval.json ... (the first row's floor and
-ceiling rows, follow the plan and ground truth, are printed once, from the first report)."""
+ceiling rows, follow the plan and ground truth, are printed once, from the first report; a report made under the
+drivable mode selection adds the same model's prior arg-max row)."""
 
 from __future__ import annotations
 
@@ -66,7 +67,11 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name, report in reports:
         model = next(iter(report["results"].values()))
-        print(row(f"{name} (`{report['recipe']}`)", model, report["modes"]))
+        selection = report.get("selection", "prior")
+        label = f"`{report['recipe']}`" + (f", selection {selection}" if selection != "prior" else "")
+        print(row(f"{name} ({label})", model, report["modes"]))
+        if "prior arg-max" in report["results"]:  # the same model driving the prior's arg-max
+            print(row(f"{name}, the prior's arg-max", report["results"]["prior arg-max"]))
     first = reports[0][1]["results"]
     print(row("*follow the plan*", first["follow the plan"]))
     print(row("*ground truth*", first["ground truth"]))

@@ -96,7 +96,10 @@ def test_evaluate_prints_table_and_writes_json(trained: Path, fixture_dataset: P
                  "--cache-dir", str(shared_cache), "--json", str(tmp_path / "same.json")]) == 0
     report = json.loads(out.read_text())
     results = report["results"]
-    assert set(results) == {"TridentNetV2-STPF", "follow the plan", "constant velocity", "ground truth"}
+    # the default recipe drives its most likely drivable mode: the prior's arg-max is reported beside it
+    assert set(results) == {"TridentNetV2-STPF", "prior arg-max", "follow the plan", "constant velocity",
+                            "ground truth"}
+    assert report["selection"] == "drivable"
     truth = results["ground truth"]
     assert truth["ade_full"] == 0.0 and truth["fde"] == 0.0 and 0.9 <= truth["dac_full"] <= 1.0
     assert report["recipe"] == "default" and report["drives"] >= 1
@@ -114,6 +117,14 @@ def test_evaluate_prints_table_and_writes_json(trained: Path, fixture_dataset: P
     assert report["samples"] > 0
     last_epoch = json.loads((tmp_path / "same.json").read_text())["results"]["TridentNetV2-STPF"]
     assert set(last_epoch) == set(model)  # the exported weights evaluate like a checkpoint
+    # sample by sample the drivable pick is compliant wherever the arg-max is; --selection prior is that row
+    assert model["dac_full"] >= results["prior arg-max"]["dac_full"]
+    assert main(["evaluate", "--checkpoint", str(trained / "checkpoints" / "best.ckpt"), "--data", str(fixture_dataset),
+                 "--cache-dir", str(shared_cache), "--selection", "prior", "--json", str(tmp_path / "prior.json")]) == 0
+    prior = json.loads((tmp_path / "prior.json").read_text())
+    assert prior["selection"] == "prior" and "prior arg-max" not in prior["results"]
+    for key in ("ade_full", "fde", "dac_full"):
+        assert prior["results"]["TridentNetV2-STPF"][key] == pytest.approx(results["prior arg-max"][key])
     # two runs aggregate to their mean and sample standard deviation (a hand-made second report)
     other = json.loads(out.read_text())
     other["results"]["TridentNetV2-STPF"]["ade_full"] = model["ade_full"] + 2.0

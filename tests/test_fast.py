@@ -41,7 +41,8 @@ def test_fast_paths_match_the_eager_model(net, precision: str, backend: str, met
         assert got.means.dtype == torch.float32 and got.means.shape == want.means.shape
         assert (got.means - want.means).abs().max().item() <= metres
         assert (got.probabilities - want.probabilities).abs().max().item() <= prob
-        assert torch.equal(got.trajectory, got.means[torch.arange(size), got.probabilities.argmax(-1)])
+        assert torch.equal(got.chosen, want.chosen)
+        assert torch.equal(got.trajectory, got.means[torch.arange(size), got.chosen])
     assert all(p.dtype == torch.float32 for p in net.parameters())  # the original model is untouched
 
 

@@ -42,12 +42,8 @@ class Prediction:
     modes: np.ndarray  # (K, H, 2) mean waypoints of every mode, ego frame, metres
     covariances: np.ndarray  # (K, H, 2, 2)
     probabilities: np.ndarray  # (K,) prior p(z | m), sums to 1
-    trajectory: np.ndarray  # (H, 2) the most likely mode's waypoints
-
-    @property
-    def best(self) -> int:
-        """Index of the most likely mode."""
-        return int(self.probabilities.argmax())
+    trajectory: np.ndarray  # (H, 2) the chosen mode's waypoints
+    best: int  # index of the chosen mode: the prior's arg-max, or the model's selection rule's pick
 
 
 def _meta_for(json_path: Path) -> DatasetMeta:
@@ -142,7 +138,8 @@ class Model:
         with torch.inference_mode():
             gen = self._fast(batch["semantic"], batch["plan"]) if self._fast else self.net.generate(batch)
         out = [Prediction(modes=gen.means[i].cpu().numpy(), covariances=gen.covariances[i].cpu().numpy(),
-                          probabilities=gen.probabilities[i].cpu().numpy(), trajectory=gen.trajectory[i].cpu().numpy())
+                          probabilities=gen.probabilities[i].cpu().numpy(), trajectory=gen.trajectory[i].cpu().numpy(),
+                          best=int(gen.chosen[i]))
                for i in range(len(samples))]
         return out[0] if single else out
 

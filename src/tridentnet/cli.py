@@ -192,7 +192,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
         raise TridentError(f"--device {args.device}: no Apple MPS device here (try --device cpu)")
     report = evaluate(Path(args.checkpoint), Path(args.data), split=args.split, batch_size=args.batch_size,
                       device=args.device, cache_dir=Path(args.cache_dir) if args.cache_dir else None,
-                      precision=args.precision, backend=args.backend)
+                      precision=args.precision, backend=args.backend, selection=args.selection)
     print(format_report(report))
     if args.json:
         write_json(Path(args.json), report)
@@ -218,6 +218,8 @@ def cmd_aggregate(args: argparse.Namespace) -> None:
 
 
 def cmd_show(args: argparse.Namespace) -> None:
+    import dataclasses
+
     import torch
 
     from tridentnet.data.config import LoaderConfig
@@ -226,6 +228,8 @@ def cmd_show(args: argparse.Namespace) -> None:
     from tridentnet.viz import render_sample
 
     module = load_checkpoint(args.checkpoint) if args.checkpoint else None
+    if module is not None and args.selection:
+        module.net.config = dataclasses.replace(module.net.config, selection=args.selection)
     loader = loader_for(module.model_config, module.loader_config) if module else LoaderConfig()
     cache = open_split(Path(args.dir), args.split, loader, Path(args.cache_dir) if args.cache_dir else None)
     if len(cache) == 0:
@@ -234,13 +238,14 @@ def cmd_show(args: argparse.Namespace) -> None:
         raise TridentError(f"--index {args.index}: the {args.split} split has samples 0..{len(cache) - 1}")
     dataset = TrajectoryDataset(cache, module.model_config.variant if module else "stcpf")
     batch = dataset.__getitems__([args.index])
-    means = probabilities = None
+    means = probabilities = chosen = None
     if module is not None:
         with torch.inference_mode():
             gen = module.net.generate(batch)
-        means, probabilities = gen.means[0].numpy(), gen.probabilities[0].numpy()
+        means, probabilities, chosen = gen.means[0].numpy(), gen.probabilities[0].numpy(), int(gen.chosen[0])
     image = render_sample(batch["semantic"][0].numpy(), cache.resolution, batch["plan_xy"][0].numpy(),
-                          batch["plan_flags"][0].numpy(), batch["target"][0].numpy(), means, probabilities)
+                          batch["plan_flags"][0].numpy(), batch["target"][0].numpy(), means, probabilities,
+                          chosen=chosen)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp.png")
@@ -621,6 +626,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--checkpoint")
     p.add_argument("--cache-dir")
+    p.add_argument("--selection", choices=("prior", "drivable"),
+                   help="the mode drawn as the trajectory (default: the checkpoint's; the prior's arg-max is drawn "
+                   "red where it differs)")
     p.set_defaults(func=cmd_show)
 
     p = sub.add_parser("evaluate", help="the paper's metrics for a checkpoint on a dataset split")
@@ -634,9 +642,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--precision", choices=("fp32", "bf16", "int8"), default="fp32",
                    help="inference precision of the model (tridentnet.runtime.fast)")
     p.add_argument("--backend", choices=("eager", "jit", "compile", "autotune"), default="eager")
+    p.add_argument("--selection", choices=("prior", "drivable"),
+                   help="which mode is the trajectory: the prior's arg-max, or the most likely mode that stays off "
+                   "sidewalk and vegetation (default: the checkpoint's)")
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("predict", help="the modes and arg-max trajectory of one sample (JSON + its PNG)")
+    p = sub.add_parser("predict", help="the modes and the chosen trajectory of one sample (JSON + its PNG)")
     p.add_argument("--checkpoint", required=True, help="model.safetensors, a .ckpt, or the authors' .pth")
     p.add_argument("--sample", required=True, help="<segment>/graphs/<j>.json")
     p.add_argument("--json", help="also write the prediction to this JSON file")

@@ -15,6 +15,7 @@ NODE_COLOURS = {"planned": (0, 160, 255), "traversed": (255, 200, 0), "stop_or_s
 TRUTH = (0, 255, 0)
 MODE = (255, 140, 0)
 BEST = (255, 255, 0)
+PRIOR_BEST = (220, 0, 0)  # the prior's arg-max, where the selection rule drives another mode
 
 
 def _node_colour(flags: int) -> tuple[int, int, int]:
@@ -34,6 +35,7 @@ def render_sample(
     means: np.ndarray | None = None,  # (K, H, 2)
     probabilities: np.ndarray | None = None,  # (K,)
     scale: int = 2,
+    chosen: int | None = None,  # the mode drawn as the model's trajectory (default: the most likely)
 ) -> Image.Image:
     """An RGB picture of one sample, ``scale`` times the crop's size; forward is up, left is left."""
     size = semantic.shape[0]
@@ -52,11 +54,12 @@ def render_sample(
             draw.ellipse((x - r, y - r, x + r, y + r), fill=_node_colour(int(flags)), outline=(0, 0, 0))
     if means is not None:
         probs = probabilities if probabilities is not None else np.full(len(means), 1.0 / len(means))
-        best = int(np.argmax(probs))
-        for k in np.argsort(probs):
+        top = int(np.argmax(probs))
+        best = top if chosen is None else chosen
+        for k in sorted(np.argsort(probs), key=lambda k: k in (top, best)):  # the two picks drawn last
             width = max(1, int(round(1 + 6 * float(probs[k]))))
-            draw.line([(size * scale / 2, size * scale / 2), *points(means[k])], fill=BEST if k == best else MODE,
-                      width=width)
+            colour = BEST if k == best else PRIOR_BEST if k == top else MODE
+            draw.line([(size * scale / 2, size * scale / 2), *points(means[k])], fill=colour, width=width)
     if target is not None:
         pts = points(target)
         draw.line([(size * scale / 2, size * scale / 2), *pts], fill=TRUTH, width=scale)

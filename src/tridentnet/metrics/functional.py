@@ -11,9 +11,8 @@ import math
 import torch
 
 from tridentnet.devices import has_float64, wide
-from tridentnet.frames import ego_to_pixel, inside_crop
 from tridentnet.models.cvae import gaussian_log_prob
-from tridentnet.semantic import NON_COMPLIANT
+from tridentnet.semantic import off_road
 
 
 def half_horizon(horizon: int) -> int:
@@ -51,13 +50,7 @@ def drivable_area_compliance(
     if pred.dim() != 3 or semantic.dim() != 3 or pred.shape[0] != semantic.shape[0]:
         raise ValueError(f"expected pred (B, H, 2) and semantic (B, S, S), got {tuple(pred.shape)}, "
                          f"{tuple(semantic.shape)}")
-    batch, size = semantic.shape[0], semantic.shape[-1]
-    rows, cols = ego_to_pixel(pred, size, resolution)  # (B, H) each
-    inside = inside_crop(rows, cols, size)
-    index = torch.arange(batch, device=semantic.device)[:, None]
-    classes = semantic[index, rows.clamp(0, size - 1), cols.clamp(0, size - 1)]  # (B, H)
-    bad_class = torch.tensor([int(c) for c in NON_COMPLIANT], device=semantic.device, dtype=classes.dtype)
-    violation = (inside & torch.isin(classes, bad_class)) | ~torch.isfinite(pred).all(-1)  # (B, H)
+    violation = off_road(pred, semantic, resolution)  # (B, H)
     half = half_horizon(pred.shape[1])
     return ~violation.any(-1), ~violation[:, :half].any(-1)
 

@@ -141,6 +141,9 @@ class ModelConfig:
     # frame of the authors' published weights). Inputs and outputs are always in the ego frame; "authors"
     # negates plan positions on the way in and trajectories on the way out (covariances are unchanged).
     frame: Literal["ego", "authors"] = "ego"
+    # which mode is the trajectory (tridentnet.models.selection): "prior", the prior's arg-max (the paper), or
+    # "drivable", the most likely mode that stays off sidewalk and vegetation in the crop (the default recipe)
+    selection: Literal["prior", "drivable"] = "prior"
 
     def __post_init__(self) -> None:
         if self.model not in MODEL_NAMES:
@@ -149,6 +152,8 @@ class ModelConfig:
             raise TridentError(f"unknown variant {self.variant!r}; choose one of {', '.join(VARIANTS)}")
         if self.frame not in ("ego", "authors"):
             raise TridentError(f"unknown model frame {self.frame!r}; choose ego or authors")
+        if self.selection not in ("prior", "drivable"):
+            raise TridentError(f"unknown mode selection {self.selection!r}; choose prior or drivable")
 
     def to_dict(self) -> dict:
         return to_dict(self)

@@ -13,6 +13,7 @@ from tridentnet.models.config import ModelConfig
 from tridentnet.models.cvae import Modes, TrajectoryCVAE, cvae_loss
 from tridentnet.models.encoders import ConvEncoder, GraphPlanEncoder
 from tridentnet.models.offroad import offroad_field, offroad_penalty
+from tridentnet.models.selection import select_modes
 from tridentnet.semantic import PALETTE
 
 
@@ -23,7 +24,8 @@ class Generation:
     means: torch.Tensor  # (B, K, H, 2)
     covariances: torch.Tensor  # (B, K, H, 2, 2)
     probabilities: torch.Tensor  # (B, K) prior p(z | m)
-    trajectory: torch.Tensor  # (B, H, 2) mean of the arg-max prior mode
+    trajectory: torch.Tensor  # (B, H, 2) mean of the chosen mode
+    chosen: torch.Tensor  # (B,) index of that mode: the prior's arg-max, or the config's selection rule's pick
 
 
 class SemanticEncoder(nn.Module):
@@ -139,17 +141,20 @@ class TrajectoryGenerator(nn.Module):
     @torch.no_grad()
     def generate(self, batch: dict[str, torch.Tensor]) -> Generation:
         h_m = self.context(batch)
-        return self.generate_from_context(h_m)
+        return self.generate_from_context(h_m, batch["semantic"])
 
-    def generate_from_context(self, h_m: torch.Tensor) -> Generation:
+    def generate_from_context(self, h_m: torch.Tensor, semantic: torch.Tensor | None = None) -> Generation:
+        """The modes from h_m (B, 128); ``semantic`` (B, S, S), the crop h_m was computed from, is read by the
+        ``drivable`` mode selection."""
         with _float32(h_m):
             modes = self.decode(h_m)
             probabilities = self.cvae.prior_logits(h_m).softmax(-1)  # (B, K)
-        best = probabilities.argmax(-1)  # (B,)
+        chosen = select_modes(modes.means, probabilities, semantic, self.config.resolution,
+                              self.config.selection)  # (B,)
         _, k, h, _ = modes.means.shape
-        index = best[:, None, None, None].expand(-1, 1, h, 2)  # (B, 1, H, 2)
+        index = chosen[:, None, None, None].expand(-1, 1, h, 2)  # (B, 1, H, 2)
         trajectory = modes.means.gather(1, index).squeeze(1)  # (B, H, 2)
-        return Generation(modes.means, modes.covariances, probabilities, trajectory)
+        return Generation(modes.means, modes.covariances, probabilities, trajectory, chosen)
 
 
 class TridentNetV2(TrajectoryGenerator):

@@ -16,13 +16,13 @@ from tridentnet.models.config import ModelConfig
 RECIPES: dict[str, dict[str, Any]] = {
     "reference": {
         "model": {"graph": {"position_scale": 1.0}, "cvae": {"bounds": "hard"},
-                  "loss": {"mse_reduction": "mean", "kl_weight": 1.0}},
+                  "loss": {"mse_reduction": "mean", "kl_weight": 1.0}, "selection": "prior"},
         "optim": {"schedule": "constant"},
         "augment": {"rotation_deg": 0.0},
     },
     "default": {
         "model": {"graph": {"position_scale": 10.0}, "cvae": {"bounds": "soft"},
-                  "loss": {"mse_reduction": "mean", "kl_weight": 1.0}},
+                  "loss": {"mse_reduction": "mean", "kl_weight": 1.0}, "selection": "drivable"},
         "optim": {"schedule": "cosine"},
         # not --rotate-deg 3: it gained DAC_FULL on both acceptance sets (3 seeds each) and lost it on the
         # README main job's data, which must beat following the plan (results/README.md)

@@ -97,7 +97,7 @@ def _per_sample_reference(net: TrajectoryGenerator) -> Callable[[dict[str, torch
                 rgb = enc.palette[batch["semantic"][i : i + 1].long()].permute(0, 3, 1, 2)
                 h_sem = enc.encoder.embed(enc.encoder.normalise(rgb))
                 h_m = net.cvae.context(net.plan_encoder(batch["plan"][i : i + 1]), h_sem)
-                net.generate_from_context(h_m)
+                net.generate_from_context(h_m, batch["semantic"][i : i + 1])
 
     return run
 

@@ -2,7 +2,8 @@
 
 Inputs: ``semantic`` (B, S, S) uint8 class ids and ``plan`` (B, P + F, 3) float32 (px, py in the ego frame,
 metres; the variant's feature code). Outputs: ``modes`` (B, K, H, 2), ``covariances`` (B, K, H, 2, 2),
-``probabilities`` (B, K) and ``trajectory`` (B, H, 2), all in the ego frame. The batch size is dynamic.
+``probabilities`` (B, K) and ``trajectory`` (B, H, 2) (the mode the model's selection rule picks), all in the
+ego frame. The batch size is dynamic.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ class ExportedGenerator(nn.Module):
         self.net = net.eval()
 
     def forward(self, semantic: torch.Tensor, plan: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        gen = self.net.generate_from_context(self.net.context({"semantic": semantic, "plan": plan}))
+        gen = self.net.generate_from_context(self.net.context({"semantic": semantic, "plan": plan}), semantic)
         return gen.means, gen.covariances, gen.probabilities, gen.trajectory
 
 

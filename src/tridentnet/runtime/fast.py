@@ -33,18 +33,19 @@ BACKENDS = ("eager", "jit", "compile", "autotune")
 
 
 class _Generate(nn.Module):
-    """(semantic, plan) -> (means, covariances, probabilities, trajectory), float32 out."""
+    """(semantic, plan) -> (means, covariances, probabilities, trajectory, chosen), float32 out (chosen: long)."""
 
     def __init__(self, net: TrajectoryGenerator) -> None:
         super().__init__()
         self.net = net
 
     def forward(self, semantic: torch.Tensor, plan: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        return self.decode(self.net.context({"semantic": semantic, "plan": plan}))
+        return self.decode(self.net.context({"semantic": semantic, "plan": plan}), semantic)
 
-    def decode(self, h_m: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        gen = self.net.generate_from_context(h_m)
-        return gen.means.float(), gen.covariances.float(), gen.probabilities.float(), gen.trajectory.float()
+    def decode(self, h_m: torch.Tensor, semantic: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        gen = self.net.generate_from_context(h_m, semantic)
+        return (gen.means.float(), gen.covariances.float(), gen.probabilities.float(), gen.trajectory.float(),
+                gen.chosen)
 
 
 class _Context(nn.Module):
@@ -57,8 +58,8 @@ class _Context(nn.Module):
 
 
 class _Decode(_Generate):
-    def forward(self, h_m: torch.Tensor) -> tuple[torch.Tensor, ...]:  # type: ignore[override]
-        return self.decode(h_m)
+    def forward(self, h_m: torch.Tensor, semantic: torch.Tensor) -> tuple[torch.Tensor, ...]:  # type: ignore[override]
+        return self.decode(h_m, semantic)
 
 
 class FastGenerator:
@@ -107,12 +108,12 @@ class FastGenerator:
                 # products (waypoints off by up to 25 m on a trained model; results/bench.md)
                 context = torch.compile(_Context(work).eval(), dynamic=False, mode="max-autotune")
                 decode = torch.compile(_Decode(work).eval(), dynamic=False)
-                self.module = lambda semantic, plan: decode(context(semantic, plan))
+                self.module = lambda semantic, plan: decode(context(semantic, plan), semantic)
         else:
             self.module = module
 
     def __call__(self, semantic: torch.Tensor, plan: torch.Tensor) -> Generation:
         """semantic (B, S, S) uint8 class ids, plan (B, P + F, 3) float32 -> the modes, as ``net.generate``."""
         with torch.inference_mode():
-            means, covariances, probabilities, trajectory = self.module(semantic, plan)
-        return Generation(means, covariances, probabilities, trajectory)
+            means, covariances, probabilities, trajectory, chosen = self.module(semantic, plan)
+        return Generation(means, covariances, probabilities, trajectory, chosen)

@@ -48,8 +48,8 @@ class OnlineConfig:
 class OnlineStep:
     """What one ``step`` returns."""
 
-    prediction: Prediction  # modes, probabilities, arg-max, ego frame
-    trajectory_map: np.ndarray  # (H, 2) the arg-max trajectory in the map frame
+    prediction: Prediction  # modes, probabilities, the chosen mode, ego frame
+    trajectory_map: np.ndarray  # (H, 2) the chosen mode's trajectory in the map frame
     modes_map: np.ndarray  # (K, H, 2) every mode in the map frame
     sample: Sample  # the model's input (plan graph and crop) of this step
     graph: dict  # the plan graph as the dataset JSON stores it

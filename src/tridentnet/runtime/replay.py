@@ -190,7 +190,8 @@ def frame_strip(result: dict[str, Any], resolution: float, out: Path, count: int
     for j in picks:
         s = steps[j]
         tiles.append(render_sample(s.sample.semantic, resolution, s.sample.plan_xy, s.sample.plan_flags,
-                                   means=s.prediction.modes, probabilities=s.prediction.probabilities, scale=1))
+                                   means=s.prediction.modes, probabilities=s.prediction.probabilities, scale=1,
+                                   chosen=s.prediction.best))
     strip = Image.new("RGB", (sum(t.width for t in tiles), max(t.height for t in tiles)))
     x = 0
     for tile in tiles:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -37,22 +38,27 @@ OUR_COLUMNS = ("min_ade_1", "min_ade_3", "min_ade_12", "min_fde_1", "min_fde_3",
 
 GROUND_TRUTH = "ground truth"
 BASELINES = ("follow the plan", "constant velocity")
+PRIOR_PICK = "prior arg-max"  # the same model driving the prior's most likely mode, beside a selection rule
 
 
 def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int = 64, device: str = "cpu",
              cache_dir: Path | None = None, loader: LoaderConfig | None = None, precision: str = "fp32",
-             backend: str = "eager") -> dict[str, Any]:
+             backend: str = "eager", selection: str | None = None) -> dict[str, Any]:
     """The model, the two reference baselines and the ground truth itself (whose DAC is the ceiling) on a
     split: Table 1 and our metrics, drive-level 95 % bootstrap intervals, per-maneuver and per-junction
     breakdowns, the wrong-side rate on turns, and how the model uses its modes. ``precision`` / ``backend``
-    run the model through a fast inference path (tridentnet.runtime.fast) instead of the eager float32 net."""
+    run the model through a fast inference path (tridentnet.runtime.fast) instead of the eager float32 net.
+    ``selection`` overrides the checkpoint's mode selection; under any rule but the prior's arg-max the same
+    model's arg-max trajectory is reported beside it (row "prior arg-max"), so the rule's effect is measured."""
     module = load_checkpoint(checkpoint, device)
+    if selection is not None:
+        module.net.config = dataclasses.replace(module.net.config, selection=selection)
     fast = None
     if (precision, backend) != ("fp32", "eager"):
         from tridentnet.runtime.fast import FastGenerator
 
         fast = FastGenerator(module.net, precision=precision, backend=backend)
-    config = module.model_config
+    config = module.net.config
     loader = loader_for(config, loader or module.loader_config)  # the targets the model was trained on
     cache = open_split(data, split, loader, cache_dir)
     if config.model == "tridentnet" and not cache.info["has_raster"]:
@@ -61,10 +67,11 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
     if len(dataset) == 0:
         raise TridentError(f"{data}/{split}: {cache.why_empty()}")
     resolution = cache.resolution
-    names = (config.name, *BASELINES, GROUND_TRUTH)
+    names = (config.name, *((PRIOR_PICK,) if config.selection != "prior" else ()), *BASELINES, GROUND_TRUTH)
     metrics = {name: TrajectoryMetrics(resolution).to(device) for name in names}
     samples: dict[str, list[dict[str, np.ndarray]]] = {name: [] for name in names}
     prior: list[torch.Tensor] = []
+    picks: list[torch.Tensor] = []
     spread: list[torch.Tensor] = []
     loader_ = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=collate_batch)
     with torch.inference_mode():
@@ -79,6 +86,9 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
                 "constant velocity": constant_velocity(batch["history"], loader.horizon, loader.spacing),
                 GROUND_TRUTH: target,
             }
+            if PRIOR_PICK in names:
+                best = gen.probabilities.argmax(-1)  # (B,)
+                predictions[PRIOR_PICK] = gen.means[torch.arange(len(best), device=best.device), best]
             metrics[config.name].update(gen.trajectory, target, semantic, gen.means, gen.covariances,
                                         gen.probabilities)
             for name in names[1:]:
@@ -86,6 +96,7 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
             for name, pred in predictions.items():
                 samples[name].append(per_sample(pred, target, semantic, resolution))
             prior.append(gen.probabilities.cpu())
+            picks.append(gen.chosen.cpu())
             ends = gen.means[:, :, -1]  # (B, K, 2): how far apart the modes end
             spread.append(torch.cdist(ends, ends).mean((-2, -1)).cpu())
     values = {name: {k: np.concatenate([b[k] for b in batches]) for k in batches[0]}
@@ -103,6 +114,7 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
     probabilities = torch.cat(prior)  # (N, K)
     h = entropy(probabilities)
     chosen = np.bincount(probabilities.argmax(-1).numpy(), minlength=probabilities.shape[-1])
+    driven = np.bincount(torch.cat(picks).numpy(), minlength=probabilities.shape[-1])
     return {
         "checkpoint": str(checkpoint),
         "data": str(data),
@@ -110,6 +122,7 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
         "samples": len(dataset),
         "drives": int(len(np.unique(drives))),
         "recipe": config.recipe,
+        "selection": config.selection,
         "model": config.to_dict(),
         "loader": to_dict(loader),
         "inference": {"precision": precision, "backend": backend},
@@ -119,6 +132,7 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
             "entropy_min": float(h.min()), "entropy_max": float(h.max()),
             "entropy_uniform": math.log(probabilities.shape[-1]),
             "argmax_counts": chosen.tolist(), "argmax_distinct": int((chosen > 0).sum()),
+            "selected_counts": driven.tolist(), "selected_distinct": int((driven > 0).sum()),
             "final_point_spread_m": float(torch.cat(spread).mean()),
         },
         "turn_samples": turns,
@@ -138,7 +152,8 @@ def format_report(report: dict[str, Any]) -> str:
     results = report["results"]
     model = next(iter(results))
     lines = [f"{report['split']}: {report['samples']} samples in {report['drives']} drives of {report['data']}"
-             f" (recipe {report['recipe']}{_inference(report)})", format_table(results, PAPER_COLUMNS), "",
+             f" (recipe {report['recipe']}, mode selection {report.get('selection', 'prior')}{_inference(report)})",
+             format_table(results, PAPER_COLUMNS), "",
              format_table(results, OUR_COLUMNS), "", "95 % intervals (drive-level bootstrap), wrong-side rate "
              f"and median turn fraction (lateral end / the truth's) on {report['turn_samples']} turns:"]
     for name, row in results.items():
@@ -157,6 +172,9 @@ def format_report(report: dict[str, Any]) -> str:
               f"(range {modes['entropy_min']:.3f}-{modes['entropy_max']:.3f}; uniform {modes['entropy_uniform']:.3f}),"
               f" arg-max modes used {modes['argmax_distinct']} of {len(modes['argmax_counts'])} "
               f"{modes['argmax_counts']}, final points {modes['final_point_spread_m']:.2f} m apart on average"]
+    if report.get("selection", "prior") != "prior":
+        lines.append(f"       modes driven under selection {report['selection']}: {modes['selected_distinct']} "
+                     f"{modes['selected_counts']}")
     return "\n".join(lines)
 
 
