@@ -10,9 +10,9 @@ import math
 
 import torch
 
+from tridentnet.compliance import off_road
 from tridentnet.devices import has_float64, wide
 from tridentnet.models.cvae import gaussian_log_prob
-from tridentnet.semantic import off_road
 
 
 def half_horizon(horizon: int) -> int:

@@ -2,7 +2,7 @@
 
 - ``prior``: the mode the prior p(z | m) finds most likely (the paper's arg-max).
 - ``drivable``: the most likely mode whose waypoints all stay off sidewalk and vegetation in the sample's own
-  semantic crop (the drivable-area rule of the DAC metric, ``tridentnet.semantic.off_road``); where no mode
+  semantic crop (the drivable-area rule of the DAC metric, ``tridentnet.compliance.off_road``); where no mode
   does, the prior's arg-max. The network's inputs are unchanged: the crop is what the model already reads,
   so the rule runs online as it runs in evaluation (docs/decisions.md, results/README.md).
 """
@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 
 from tridentnet import TridentError
-from tridentnet.semantic import off_road
+from tridentnet.compliance import off_road
 
 SELECTIONS = ("prior", "drivable")
 
