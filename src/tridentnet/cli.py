@@ -392,14 +392,16 @@ def cmd_predict(args: argparse.Namespace) -> None:
         raise TridentError(str(err)) from err
     assert isinstance(pred, tridentnet.Prediction)
     result = {"sample": str(args.sample), "model": model.config.name, "recipe": model.config.recipe,
-              "best_mode": pred.best, "probabilities": np.round(pred.probabilities, 5).tolist(),
+              "selection": model.config.selection, "best_mode": pred.best,
+              "probabilities": np.round(pred.probabilities, 5).tolist(),
               "trajectory": np.round(pred.trajectory, 3).tolist(), "modes": np.round(pred.modes, 3).tolist()}
     if args.json:
         out = Path(args.json)
         _new_file(out, "--json")
         out.write_text(json.dumps(result, indent=1))
     print(f"{model.config.name} ({model.config.recipe}) on {args.sample}: mode {pred.best} "
-          f"(p = {pred.probabilities[pred.best]:.3f}), ego frame x forward, y left, metres")
+          f"(p = {pred.probabilities[pred.best]:.3f}, selection {model.config.selection}), ego frame x forward, "
+          "y left, metres")
     for i, (x, y) in enumerate(pred.trajectory, 1):
         print(f"  waypoint {i:2d}: x {x:7.2f}  y {y:7.2f}")
 
