@@ -12,6 +12,7 @@ ModelName = Literal["tridentnet_v2", "tridentnet"]
 Variant = Literal["pf", "stpf", "stcpf"]
 MODEL_NAMES: tuple[str, ...] = ("tridentnet_v2", "tridentnet")
 VARIANTS: tuple[str, ...] = ("pf", "stpf", "stcpf")
+SELECTIONS: tuple[str, ...] = ("prior", "drivable")  # ModelConfig.selection (tridentnet.models.selection)
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -152,8 +153,8 @@ class ModelConfig:
             raise TridentError(f"unknown variant {self.variant!r}; choose one of {', '.join(VARIANTS)}")
         if self.frame not in ("ego", "authors"):
             raise TridentError(f"unknown model frame {self.frame!r}; choose ego or authors")
-        if self.selection not in ("prior", "drivable"):
-            raise TridentError(f"unknown mode selection {self.selection!r}; choose prior or drivable")
+        if self.selection not in SELECTIONS:
+            raise TridentError(f"unknown mode selection {self.selection!r}; choose one of {', '.join(SELECTIONS)}")
 
     def to_dict(self) -> dict:
         return to_dict(self)

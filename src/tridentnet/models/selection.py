@@ -13,8 +13,7 @@ import torch
 
 from tridentnet import TridentError
 from tridentnet.compliance import off_road
-
-SELECTIONS = ("prior", "drivable")
+from tridentnet.models.config import SELECTIONS
 
 
 def select_modes(means: torch.Tensor, probabilities: torch.Tensor, semantic: torch.Tensor | None,
