@@ -24,7 +24,7 @@ BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 PY = BIN / "python"
 
 DEMO_SAMPLES = os.environ.get("TRIDENTNET_DEMO_SAMPLES", "4000")
-DEMO_EPOCHS = os.environ.get("TRIDENTNET_DEMO_EPOCHS", "10")
+DEMO_EPOCHS = os.environ.get("TRIDENTNET_DEMO_EPOCHS", "15")
 DEMO_EVERY = "8"  # a sample every 0.8 s of driving: ~70 short drives for 4,000 samples, few near copies
 DEMO_DATA = ROOT / "data" / f"helsinki-{DEMO_SAMPLES}-every{DEMO_EVERY}"  # its size in its name: never reused wrongly
 DEMO_CACHE = ROOT / "data" / "cache"

@@ -141,6 +141,8 @@ def test_recipes_differ_only_where_documented() -> None:
     ref, default = recipe_model("reference"), recipe_model("default")
     assert (ref.cvae.bounds, ref.graph.position_scale, ref.loss.mse_reduction) == ("hard", 1.0, "mean")
     assert (default.cvae.bounds, default.graph.position_scale) == ("soft", 10.0)
+    assert (ref.loss.mse_mode, ref.loss.prior_ce_weight, ref.selection) == ("posterior", 0.0, "prior")
+    assert (default.loss.mse_mode, default.loss.prior_ce_weight, default.selection) == ("closest", 1.0, "drivable")
     assert ref.recipe == "reference" and default.recipe == "default"
     assert count_parameters(build_model(ref)) == count_parameters(build_model(default)) == 11482193
 

@@ -21,8 +21,11 @@ RECIPES: dict[str, dict[str, Any]] = {
         "augment": {"rotation_deg": 0.0},
     },
     "default": {
+        # winner-takes-all modes with a mode classifier (mse_mode "closest", prior_ce_weight 1): alive, spread
+        # modes, one of them drivable more often, which the drivable selection then drives (results/README.md)
         "model": {"graph": {"position_scale": 10.0}, "cvae": {"bounds": "soft"},
-                  "loss": {"mse_reduction": "mean", "kl_weight": 1.0}, "selection": "drivable"},
+                  "loss": {"mse_reduction": "mean", "kl_weight": 1.0, "mse_mode": "closest", "prior_ce_weight": 1.0},
+                  "selection": "drivable"},
         "optim": {"schedule": "cosine"},
         # not --rotate-deg 3: it gained DAC_FULL on both acceptance sets (3 seeds each) and lost it on the
         # README main job's data, which must beat following the plan (results/README.md)
