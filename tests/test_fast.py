@@ -48,10 +48,13 @@ def test_fast_paths_match_the_eager_model(net, precision: str, backend: str, met
 
 @pytest.mark.parametrize(("precision", "backend", "metres"), [("fp32", "compile", 1e-4), ("bf16", "autotune", 0.25)])
 def test_compiled_paths_match_the_eager_model(net, precision: str, backend: str,  # type: ignore[no-untyped-def]
-                                              metres: float) -> None:
+                                              metres: float, capfd: pytest.CaptureFixture[str]) -> None:
     """Waypoints tens of metres out, as a trained model's are (max-autotune once miscompiled the decoder by
-    25 m on a trained model while matching an untrained one's sub-metre outputs)."""
+    25 m on a trained model while matching an untrained one's sub-metre outputs); and compiling writes none
+    of Inductor's autotune tables to stderr."""
     import copy
+
+    import torch.compiler.config
 
     big = copy.deepcopy(net)
     with torch.no_grad():
@@ -61,8 +64,10 @@ def test_compiled_paths_match_the_eager_model(net, precision: str, backend: str,
     with torch.no_grad():
         want = big.generate(batch)
     assert want.means.abs().max() > 5.0
-    got = fast(batch["semantic"], batch["plan"])
+    with torch.compiler.config.patch(force_disable_caches=True):  # compile here: a cached kernel is never timed
+        got = fast(batch["semantic"], batch["plan"])
     np.testing.assert_allclose(got.means.numpy(), want.means.numpy(), atol=metres)
+    assert "AUTOTUNE" not in capfd.readouterr().err
 
 
 def test_forward_flops_agree_with_torchs_own_count(net) -> None:  # type: ignore[no-untyped-def]

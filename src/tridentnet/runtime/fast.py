@@ -98,6 +98,9 @@ class FastGenerator:
             import torch._inductor.config as inductor
 
             inductor.freezing = True  # weights become constants: oneDNN prepacks them once
+            # max-autotune writes a table to stderr for every kernel it times (hundreds of lines): keep it quiet
+            inductor.autotune_num_choices_displayed = 0
+            inductor.max_autotune_report_choices_stats = False
             # every FastGenerator and batch size compiles the same forward code once; past dynamo's default
             # limit (8) a new one would silently run eager
             dynamo.recompile_limit = max(dynamo.recompile_limit, 256)
