@@ -172,3 +172,24 @@ def test_both_mse_modes_add_the_posterior_and_the_closest_terms() -> None:
     summed = cvae_loss_terms(Modes(means, cov), post, prior, target,
                              LossConfig(mse_mode="both", mse_reduction="sum_xy"))
     assert summed["mse"][0].item() == pytest.approx(50.0 + 2.0, rel=1e-12)
+
+
+def test_evolving_winner_takes_all_trains_the_k_nearest_modes() -> None:
+    """--wta-top-k: while k > 1 the MSE is the sum over the k modes nearest the truth (worked by hand); the
+    prior's cross-entropy still names the single nearest."""
+    from tridentnet.models.config import LossConfig
+    from tridentnet.models.cvae import Modes
+
+    means = torch.zeros(1, 4, 2, 2, dtype=torch.float64)
+    means[0, 0], means[0, 1], means[0, 3] = 1.0, 4.0, 2.0  # off the truth (5, 5) by 4, 1, 5 and 3 m in x and y
+    cov = torch.eye(2, dtype=torch.float64).expand(1, 4, 2, 2, 2).clone()
+    target = torch.full((1, 2, 2), 5.0, dtype=torch.float64)
+    logits = torch.zeros(1, 4, dtype=torch.float64)
+    config = LossConfig(mse_mode="closest", prior_ce_weight=1.0)
+    one = cvae_loss_terms(Modes(means, cov), logits, logits, target, config)
+    two = cvae_loss_terms(Modes(means, cov), logits, logits, target, config, top_k=2)
+    three = cvae_loss_terms(Modes(means, cov), logits, logits, target, config, top_k=3)
+    assert one["mse"][0].item() == pytest.approx(1.0, rel=1e-12)  # mode 1 alone
+    assert two["mse"][0].item() == pytest.approx(1.0 + 9.0, rel=1e-12)  # modes 1 and 3
+    assert three["mse"][0].item() == pytest.approx(1.0 + 9.0 + 16.0, rel=1e-12)  # modes 1, 3 and 0
+    assert two["prior_ce"][0].item() == one["prior_ce"][0].item()

@@ -111,3 +111,24 @@ def test_weight_decay_is_decoupled() -> None:
         p.grad = torch.zeros_like(p)
     optimizer.step()
     torch.testing.assert_close(weight.detach(), before * (1 - 1e-2 * 0.5), rtol=1e-6, atol=1e-9)
+
+
+def test_evolving_winner_takes_all_schedule() -> None:
+    """--wta-top-k 12 over 10 epochs: 12 ** (1 - e / 5) rounded (worked by hand), then plain winner-takes-all
+    from the halfway epoch on; without the option (or a trainer) it is 1 throughout."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from tridentnet.training.module import TrajectoryModule
+
+    config = recipe_model("default")
+    evolving = dataclasses.replace(config, loss=dataclasses.replace(config.loss, wta_top_k_start=12))
+    module, plain = TrajectoryModule.create(evolving), TrajectoryModule.create(config)
+    assert module.wta_top_k() == 1  # no trainer: an evaluation or export forward
+    got = []
+    for epoch in range(10):
+        for m in (module, plain):
+            m._trainer = SimpleNamespace(max_epochs=10, current_epoch=epoch)
+        got.append(module.wta_top_k())
+        assert plain.wta_top_k() == 1
+    assert got == [12, 7, 4, 3, 2, 1, 1, 1, 1, 1]

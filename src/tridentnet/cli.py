@@ -135,7 +135,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         ("no_mse", args.no_mse or None), ("no_ll_clamp", args.no_ll_clamp or None), ("mse_mode", args.mse_mode),
         ("bounds", args.bounds), ("position_scale", args.position_scale), ("schedule", args.schedule),
         ("rotate_deg", args.rotate_deg), ("offroad", args.offroad), ("offroad_margin", args.offroad_margin),
-        ("posterior_ce", args.posterior_ce), ("prior_ce", args.prior_ce),
+        ("posterior_ce", args.posterior_ce), ("prior_ce", args.prior_ce), ("wta_top_k", args.wta_top_k),
         ("kl_weight", args.kl_weight), ("dropout", args.dropout), ("weight_decay", args.weight_decay),
         ("plan_shift", args.plan_shift), ("plan_rotate_deg", args.plan_rotate_deg))
         if value is not None]
@@ -147,7 +147,9 @@ def cmd_train(args: argparse.Namespace) -> None:
                                posterior_ce_weight=model.loss.posterior_ce_weight if args.posterior_ce is None
                                else args.posterior_ce,
                                prior_ce_weight=model.loss.prior_ce_weight if args.prior_ce is None else args.prior_ce,
-                               kl_weight=model.loss.kl_weight if args.kl_weight is None else args.kl_weight)
+                               kl_weight=model.loss.kl_weight if args.kl_weight is None else args.kl_weight,
+                               wta_top_k_start=model.loss.wta_top_k_start if args.wta_top_k is None
+                               else args.wta_top_k)
     cvae = dataclasses.replace(model.cvae, bounds=args.bounds or model.cvae.bounds)
     semantic, raster = model.semantic, model.raster
     if args.dropout is not None:
@@ -598,6 +600,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--posterior-ce", type=float, help="ablation: weight of the posterior's closest-mode term")
     p.add_argument("--prior-ce", type=float, help="ablation: weight of a cross-entropy teaching the prior the "
                    "closest mode (with --mse-mode closest: winner-takes-all modes and a mode classifier)")
+    p.add_argument("--wta-top-k", type=_positive_int, help="ablation: with --mse-mode closest, the MSE trains "
+                   "this many nearest modes at the start, falling to 1 over the first half of the epochs "
+                   "(evolving winner-takes-all; recipe's: 1)")
     p.add_argument("--kl-weight", type=float, help="ablation: weight of KL(q || p) (recipe's)")
     p.add_argument("--offroad", type=float, help="ablation: weight of the off-road loss term (recipe's)")
     p.add_argument("--offroad-margin", type=_non_negative_float, help="ablation: metres of road beside sidewalk "

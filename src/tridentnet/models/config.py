@@ -106,6 +106,12 @@ class LossConfig:
     # truth, winner-takes-all: each mode specialises, the modes cannot collapse into one) or "both" (the sum of
     # the two terms: q's arg-max still learns every sample, and the nearest mode is pulled further towards it)
     mse_mode: Literal["posterior", "closest", "both"] = "posterior"
+    # with mse_mode "closest": the MSE trains the wta_top_k_start nearest modes at the start of training, and
+    # that number falls geometrically to 1 over the first wta_anneal fraction of the epochs (evolving
+    # winner-takes-all: every mode is pulled into the data before the modes specialise, so fewer stay unused)
+    # (1: plain winner-takes-all from the first step)
+    wta_top_k_start: int = 1
+    wta_anneal: float = 0.5
     # weight of the off-road term: the mean depth (metres) of all modes' waypoints inside sidewalk or
     # vegetation cells of the sample's crop (0: off, the paper)
     offroad_weight: float = 0.0

@@ -128,8 +128,11 @@ def cvae_loss_terms(
     target: torch.Tensor,
     config: LossConfig,
     weights: str = "posterior",
+    top_k: int = 1,
 ) -> dict[str, torch.Tensor]:
     """Paper Eq. 1 per sample; target (B, H, 2). Returns loss, log_likelihood, kl, mse, each (B,).
+
+    ``top_k`` (mse_mode "closest" only): the MSE is summed over the ``top_k`` modes nearest the truth.
 
     ``weights="posterior"`` (training): the mixture is weighted by q(z|m,y) and the MSE taken on q's arg-max
     mode. ``"prior"`` (the reference's evaluation loss): both use p(z|m) instead; the KL term is KL(q || p) in
@@ -144,9 +147,12 @@ def cvae_loss_terms(
         log_lik = log_lik.clamp(max=config.ll_clamp)
     kl = (log_q.exp() * (log_q - log_p)).sum(-1)  # (B,) KL(q || p)
     elbo = log_lik.mean(-1) - config.kl_weight * kl  # (B,)
-    closest = (modes.means - target[:, None]).pow(2).sum(-1).mean(-1).argmin(-1)  # (B,)
+    distance = (modes.means - target[:, None]).pow(2).sum(-1).mean(-1)  # (B, K)
+    closest = distance.argmin(-1)  # (B,)
     rows = torch.arange(target.shape[0], device=target.device)
-    chosen = {"closest": [closest], "posterior": [log_w.argmax(-1)], "both": [log_w.argmax(-1), closest]}
+    nearest = distance.topk(min(top_k, distance.shape[1]), dim=-1, largest=False).indices.unbind(-1) \
+        if top_k > 1 else [closest]  # top_k tensors (B,), the nearest first
+    chosen = {"closest": nearest, "posterior": [log_w.argmax(-1)], "both": [log_w.argmax(-1), closest]}
     mse = target.new_zeros(target.shape[0])  # (B,)
     for best in chosen[config.mse_mode]:  # (B,) the mode each MSE term trains
         squared = (modes.means[rows, best] - target).pow(2)  # (B, H, 2)
@@ -168,7 +174,8 @@ def cvae_loss(
     prior_logits: torch.Tensor,
     target: torch.Tensor,
     config: LossConfig,
+    top_k: int = 1,
 ) -> dict[str, torch.Tensor]:
     """Paper Eq. 1 averaged over the batch: loss and its terms, all scalars."""
-    terms = cvae_loss_terms(modes, posterior_logits, prior_logits, target, config)
+    terms = cvae_loss_terms(modes, posterior_logits, prior_logits, target, config, top_k=top_k)
     return {name: value.mean() for name, value in terms.items()}

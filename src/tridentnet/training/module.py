@@ -54,7 +54,7 @@ class TrajectoryModule(L.LightningModule):
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         batch = augment_batch(batch, self.augment_config, raster_resolution=self.model_config.raster_resolution)
-        out = self.net(batch)
+        out = self.net(batch, top_k=self.wta_top_k())
         if not torch.isfinite(out["loss"]):  # stop before the optimizer step writes NaN into the weights
             raise TridentError(f"training stopped: non-finite loss {out['loss'].item()} at step {self.global_step} "
                                f"(epoch {self.current_epoch}); check the data for NaN or infinite values")
@@ -63,6 +63,16 @@ class TrajectoryModule(L.LightningModule):
         self.log_dict({f"train/{k}": v for k, v in out.items() if k != "loss"}, on_step=True, on_epoch=True,
                       batch_size=size)
         return out["loss"]
+
+    def wta_top_k(self) -> int:
+        """How many nearest modes the winner-takes-all MSE trains this epoch: wta_top_k_start at the first,
+        falling geometrically to 1 at the wta_anneal fraction of the run (1 without a trainer or a schedule)."""
+        loss = self.model_config.loss
+        epochs = self.trainer.max_epochs if self._trainer is not None else None
+        if loss.wta_top_k_start <= 1 or not epochs or epochs < 0 or loss.wta_anneal <= 0:
+            return 1
+        progress = min(1.0, self.current_epoch / (loss.wta_anneal * epochs))
+        return max(1, round(loss.wta_top_k_start ** (1.0 - progress)))
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         out = self.net(batch)
