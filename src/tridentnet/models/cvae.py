@@ -134,9 +134,9 @@ def cvae_loss_terms(
 
     ``top_k`` (mse_mode "closest" only): the MSE is summed over the ``top_k`` modes nearest the truth.
 
-    ``weights="posterior"`` (training): the mixture is weighted by q(z|m,y) and the MSE taken on q's arg-max
-    mode. ``"prior"`` (the reference's evaluation loss): both use p(z|m) instead; the KL term is KL(q || p) in
-    either case.
+    ``weights="posterior"`` (training): the mixture is weighted by q(z|m,y), and with mse_mode "posterior" the
+    MSE is taken on q's arg-max mode. ``"prior"`` (the reference's evaluation loss): both use p(z|m) instead;
+    the KL term is KL(q || p) in either case.
     """
     log_q = F.log_softmax(posterior_logits, -1)  # (B, K)
     log_p = F.log_softmax(prior_logits, -1)  # (B, K)
