@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import lightning as L
 import pytest
@@ -132,3 +133,31 @@ def test_evolving_winner_takes_all_schedule() -> None:
         got.append(module.wta_top_k())
         assert plain.wta_top_k() == 1
     assert got == [12, 7, 4, 3, 2, 1, 1, 1, 1, 1]
+
+
+def test_grad_clip_cuts_the_norm_the_optimizer_sees(fixture_dataset: Path, shared_cache: Path, tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """--grad-clip C: inside every Adam step the gradients' total norm is at most C (measured there, after
+    Lightning's clipping, by summing squares in float64), while train/grad_norm logs the norm before the cut."""
+    import csv
+    import math
+
+    seen: list[float] = []
+    step = torch.optim.Adam.step
+
+    def spying_step(self: torch.optim.Adam, closure: Any = None) -> Any:
+        loss = closure() if closure is not None else None
+        grads = [p.grad for group in self.param_groups for p in group["params"] if p.grad is not None]
+        seen.append(math.sqrt(sum(float(g.double().pow(2).sum()) for g in grads)))
+        step(self)
+        return loss
+
+    monkeypatch.setattr(torch.optim.Adam, "step", spying_step)
+    config = TrainConfig(epochs=1, batch_size=16, accelerator="cpu", devices="1", limit_train_batches=2,
+                         limit_val_batches=1)
+    train(fixture_dataset, tmp_path / "run", recipe_model("default"), OptimConfig(grad_clip=0.5), config,
+          cache_dir=shared_cache)
+    rows = list(csv.DictReader(open(tmp_path / "run" / "logs" / "metrics.csv")))
+    before = [float(r["train/grad_norm_epoch"]) for r in rows if r.get("train/grad_norm_epoch")]
+    assert len(seen) == 2 and all(n <= 0.5 * (1 + 1e-4) for n in seen)
+    assert len(before) == 1 and before[0] > 2.0  # the cut did something: the raw norm is far above it

@@ -137,7 +137,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         ("rotate_deg", args.rotate_deg), ("offroad", args.offroad), ("offroad_margin", args.offroad_margin),
         ("posterior_ce", args.posterior_ce), ("prior_ce", args.prior_ce), ("wta_top_k", args.wta_top_k),
         ("kl_weight", args.kl_weight), ("dropout", args.dropout), ("weight_decay", args.weight_decay),
-        ("plan_shift", args.plan_shift), ("plan_rotate_deg", args.plan_rotate_deg))
+        ("plan_shift", args.plan_shift), ("plan_rotate_deg", args.plan_rotate_deg), ("grad_clip", args.grad_clip))
         if value is not None]
     loss = dataclasses.replace(model.loss, ll_clamp=None if args.no_ll_clamp else model.loss.ll_clamp,
                                mse=not args.no_mse, mse_mode=args.mse_mode or model.loss.mse_mode,
@@ -161,7 +161,8 @@ def cmd_train(args: argparse.Namespace) -> None:
     model = dataclasses.replace(model, loss=loss, cvae=cvae, graph=graph, semantic=semantic, raster=raster,
                                 recipe=recipe)
     optim = dataclasses.replace(optim, schedule=args.schedule or optim.schedule,
-                                weight_decay=optim.weight_decay if args.weight_decay is None else args.weight_decay)
+                                weight_decay=optim.weight_decay if args.weight_decay is None else args.weight_decay,
+                                grad_clip=optim.grad_clip if args.grad_clip is None else args.grad_clip)
     for field, value in (("rotation_deg", args.rotate_deg), ("plan_shift_m", args.plan_shift),
                          ("plan_rotation_deg", args.plan_rotate_deg)):
         if value is not None:
@@ -611,6 +612,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "input while training (recipe's)")
     p.add_argument("--weight-decay", type=_non_negative_float,
                    help="ablation: decoupled weight decay (AdamW; recipe's: 0)")
+    p.add_argument("--grad-clip", type=_non_negative_float, help="ablation: cut the gradients' total norm to "
+                   "this before each step (recipe's: 0, never)")
     p.add_argument("--rotate-deg", type=_non_negative_float, help="augment: turn each scene by up to this many "
                    "degrees (recipe's: 0, off)")
     p.add_argument("--plan-shift", type=_non_negative_float, help="augment: move each sample's plan alone by a "

@@ -27,6 +27,9 @@ class OptimConfig:
     weight_decay: float = 0.0  # decoupled from the gradient (AdamW); 0 is plain Adam
     # "constant" (the authors') or "cosine": the rate decays to 0 along a cosine over the whole run, per step
     schedule: str = "constant"
+    # the gradients' total L2 norm is cut to this before each step (0: never, the authors'); typical norms of
+    # TridentNetV2-STPF on the intersection set are 30-120 (docs/decisions.md)
+    grad_clip: float = 0.0
 
 
 class TrajectoryModule(L.LightningModule):
@@ -64,6 +67,21 @@ class TrajectoryModule(L.LightningModule):
                       batch_size=size)
         return out["loss"]
 
+    def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
+        """Log the gradients' total norm (before any clipping): a loss spike shows here first."""
+        grads = [p.grad for p in self.parameters() if p.grad is not None]
+        if grads:
+            self.log("train/grad_norm", torch.nn.utils.get_total_norm(grads), on_step=True, on_epoch=True,
+                     batch_size=1)  # the epoch value: the mean over steps
+
+    def configure_gradient_clipping(self, optimizer: torch.optim.Optimizer, gradient_clip_val: float | None = None,
+                                    gradient_clip_algorithm: str | None = None) -> None:
+        """``OptimConfig.grad_clip`` > 0 cuts the total norm to it; otherwise the Trainer's settings (none)."""
+        if self.optim_config.grad_clip > 0:
+            gradient_clip_val, gradient_clip_algorithm = self.optim_config.grad_clip, "norm"
+        self.clip_gradients(optimizer, gradient_clip_val=gradient_clip_val,
+                            gradient_clip_algorithm=gradient_clip_algorithm)
+
     def wta_top_k(self) -> int:
         """How many nearest modes the winner-takes-all MSE trains this epoch: wta_top_k_start at the first,
         falling geometrically to 1 at the wta_anneal fraction of the run (1 without a trainer or a schedule)."""
@@ -90,6 +108,9 @@ class TrajectoryModule(L.LightningModule):
     def configure_optimizers(self) -> Any:
         # fused: one kernel over all parameters instead of a loop of small ops (a quarter of a CPU step)
         fused = all(p.device.type in ("cpu", "cuda") for p in self.parameters())
+        if self.optim_config.grad_clip > 0 and self._trainer is not None and "16" in str(self.trainer.precision) \
+                and "bf16" not in str(self.trainer.precision):
+            fused = False  # float16's loss scaler must unscale before the clip; a fused Adam unscales inside
         optimizer = torch.optim.Adam(self.parameters(), lr=self.optim_config.lr,
                                      weight_decay=self.optim_config.weight_decay, decoupled_weight_decay=True,
                                      fused=fused)

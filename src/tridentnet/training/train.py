@@ -18,7 +18,7 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger, Logger
 
 from tridentnet import TridentError, __version__
-from tridentnet.config import to_dict
+from tridentnet.config import from_dict, to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataModule
 from tridentnet.interrupts import CtrlC
@@ -151,8 +151,11 @@ def _check_same_run(resume: Path, hparams: dict[str, Any], model: ModelConfig, o
                     augment: AugmentConfig, loader: LoaderConfig) -> None:
     """--resume continues the run it names: a command line whose model, loss, optimiser or augmentation
     differs from the checkpoint's is refused, naming the first differences."""
-    saved = _flatten("", {"model": hparams.get("model", {}), "optim": hparams.get("optim", {}),
-                          "augment": hparams.get("augment", {}), "loader": hparams.get("loader") or {}})
+    # the saved configs with today's defaults for fields added since the run began
+    saved = _flatten("", {"model": ModelConfig.from_dict(hparams.get("model") or {}).to_dict(),
+                          "optim": to_dict(from_dict(OptimConfig, hparams.get("optim") or {})),
+                          "augment": to_dict(from_dict(AugmentConfig, hparams.get("augment") or {})),
+                          "loader": hparams.get("loader") or {}})
     wanted = _flatten("", {"model": model.to_dict(), "optim": to_dict(optim), "augment": to_dict(augment),
                            "loader": to_dict(loader) if hparams.get("loader") else {}})
     diff = [f"{k} {saved.get(k)!r} -> {wanted.get(k)!r}" for k in sorted(set(saved) | set(wanted))
