@@ -108,8 +108,8 @@ class TrajectoryModule(L.LightningModule):
     def configure_optimizers(self) -> Any:
         # fused: one kernel over all parameters instead of a loop of small ops (a quarter of a CPU step)
         fused = all(p.device.type in ("cpu", "cuda") for p in self.parameters())
-        if self.optim_config.grad_clip > 0 and self._trainer is not None and "16" in str(self.trainer.precision) \
-                and "bf16" not in str(self.trainer.precision):
+        precision = str(self.trainer.precision) if self._trainer is not None else ""
+        if self.optim_config.grad_clip > 0 and precision.startswith("16"):
             fused = False  # float16's loss scaler must unscale before the clip; a fused Adam unscales inside
         optimizer = torch.optim.Adam(self.parameters(), lr=self.optim_config.lr,
                                      weight_decay=self.optim_config.weight_decay, decoupled_weight_decay=True,
