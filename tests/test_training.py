@@ -157,7 +157,8 @@ def test_grad_clip_cuts_the_norm_the_optimizer_sees(fixture_dataset: Path, share
                          limit_val_batches=1)
     train(fixture_dataset, tmp_path / "run", recipe_model("default"), OptimConfig(grad_clip=0.5), config,
           cache_dir=shared_cache)
-    rows = list(csv.DictReader(open(tmp_path / "run" / "logs" / "metrics.csv")))
+    with open(tmp_path / "run" / "logs" / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
     before = [float(r["train/grad_norm_epoch"]) for r in rows if r.get("train/grad_norm_epoch")]
     assert len(seen) == 2 and all(n <= 0.5 * (1 + 1e-4) for n in seen)
     assert len(before) == 1 and before[0] > 2.0  # the cut did something: the raw norm is far above it
