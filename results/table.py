@@ -57,7 +57,14 @@ def criteria(report: dict) -> None:
         print(f"| {name} | {value} | {'yes' if ok else '**no**'} |")
 
 
+USAGE = "usage: python results/table.py NAME=eval.json [NAME=eval.json ...] | --criteria eval.json"
+
+
 def main() -> None:
+    args = sys.argv[1:]
+    if not args or args[0] in ("-h", "--help") or (args[0] == "--criteria" and len(args) != 2) \
+            or (args[0] != "--criteria" and not all("=" in a for a in args)):
+        sys.exit(USAGE)
     if sys.argv[1:2] == ["--criteria"]:
         criteria(json.load(open(sys.argv[2])))
         return
@@ -78,4 +85,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except (OSError, ValueError, KeyError) as error:  # a missing, unreadable or foreign report
+        sys.exit(f"table.py: {error}")

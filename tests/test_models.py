@@ -136,13 +136,17 @@ def test_soft_bounds_keep_a_gradient_where_the_reference_clamps() -> None:
 
 
 def test_recipes_differ_only_where_documented() -> None:
-    from tridentnet.models.recipes import recipe_model
+    from tridentnet.models.recipes import recipe_model, recipe_part
+    from tridentnet.training.module import OptimConfig
 
     ref, default = recipe_model("reference"), recipe_model("default")
     assert (ref.cvae.bounds, ref.graph.position_scale, ref.loss.mse_reduction) == ("hard", 1.0, "mean")
     assert (default.cvae.bounds, default.graph.position_scale) == ("soft", 10.0)
     assert (ref.loss.mse_mode, ref.loss.prior_ce_weight, ref.selection) == ("posterior", 0.0, "prior")
     assert (default.loss.mse_mode, default.loss.prior_ce_weight, default.selection) == ("closest", 1.0, "drivable")
+    assert (ref.loss.posterior_ce_weight, default.loss.posterior_ce_weight) == (0.0, 1.0)
+    assert (recipe_part("reference", "optim", OptimConfig()).grad_clip,
+            recipe_part("default", "optim", OptimConfig()).grad_clip) == (0.0, 10.0)
     assert ref.recipe == "reference" and default.recipe == "default"
     assert count_parameters(build_model(ref)) == count_parameters(build_model(default)) == 11482193
 

@@ -73,10 +73,10 @@ def test_reference_recipe_loss_matches_the_authors_terms(outputs: dict, vector: 
         np.testing.assert_allclose(outputs["eval"][ours].numpy(), vector[f"eval_{theirs}"], rtol=1e-5, atol=1e-5)
 
 
-def _naive_loss(mu, cov, post_logits, prior_logits, y, clamp, mse_mean, winner_takes_all=False):
+def _naive_loss(mu, cov, post_logits, prior_logits, y, clamp, mse_mean, winner_takes_all=False, posterior_ce=False):
     """Eq. 1 for one sample, from the definition, in float64 loops: mu (K,H,2), cov (K,H,2,2), y (H,2).
-    winner_takes_all (the default recipe): the MSE of the mode whose mean squared distance to y is smallest, plus
-    -log p(that mode | m)."""
+    winner_takes_all: the MSE of the mode whose mean squared distance to y is smallest, plus -log p(that mode | m);
+    posterior_ce (with it, the default recipe): plus -log q(that mode | m, y)."""
     def log_softmax(x):
         x = x - x.max()
         return x - math.log(sum(math.exp(v) for v in x))
@@ -103,12 +103,15 @@ def _naive_loss(mu, cov, post_logits, prior_logits, y, clamp, mse_mean, winner_t
     err = ((mu[best] - y) ** 2)
     mse = err.mean() if mse_mean else err.sum(-1).mean()
     prior_ce = -log_p[best] if winner_takes_all else 0.0
-    return -(ll - kl) + mse + prior_ce, ll, kl, mse
+    posterior_ce_term = -log_q[best] if posterior_ce else 0.0
+    return -(ll - kl) + mse + prior_ce + posterior_ce_term, ll, kl, mse
 
 
-@pytest.mark.parametrize("mse_mean,wta", [(True, False), (False, False), (True, True)])
-def test_loss_matches_a_naive_loop(mse_mean: bool, wta: bool) -> None:
-    """The paper's loss in both MSE normalisations, and the default recipe's (winner-takes-all, prior CE 1)."""
+@pytest.mark.parametrize("mse_mean,wta,post_ce", [(True, False, False), (False, False, False), (True, True, False),
+                                                  (True, True, True)])
+def test_loss_matches_a_naive_loop(mse_mean: bool, wta: bool, post_ce: bool) -> None:
+    """The paper's loss in both MSE normalisations, winner-takes-all with the prior's CE, and the default recipe's
+    (winner-takes-all, prior and posterior CE 1)."""
     from tridentnet.models.config import LossConfig
     from tridentnet.models.cvae import Modes
 
@@ -121,11 +124,12 @@ def test_loss_matches_a_naive_loop(mse_mean: bool, wta: bool) -> None:
     cov[..., 0, 0], cov[..., 1, 1], cov[..., 0, 1], cov[..., 1, 0] = a[..., 0], a[..., 1], c, c
     post, prior, y = rng.normal(0, 1, (b, k)), rng.normal(0, 1, (b, k)), rng.normal(0, 3, (b, h, 2))
     config = LossConfig(ll_clamp=-1.5, mse_reduction="mean" if mse_mean else "sum_xy",
-                        mse_mode="closest" if wta else "posterior", prior_ce_weight=1.0 if wta else 0.0)
+                        mse_mode="closest" if wta else "posterior", prior_ce_weight=1.0 if wta else 0.0,
+                        posterior_ce_weight=1.0 if post_ce else 0.0)
     t = lambda x: torch.from_numpy(x)  # noqa: E731
     got = cvae_loss_terms(Modes(t(mu), t(cov)), t(post), t(prior), t(y), config)
     for i in range(b):
-        loss, ll, kl, mse = _naive_loss(mu[i], cov[i], post[i], prior[i], y[i], -1.5, mse_mean, wta)
+        loss, ll, kl, mse = _naive_loss(mu[i], cov[i], post[i], prior[i], y[i], -1.5, mse_mean, wta, post_ce)
         assert got["loss"][i].item() == pytest.approx(loss, rel=1e-9)
         assert got["log_likelihood"][i].item() == pytest.approx(ll, rel=1e-9)
         assert got["kl"][i].item() == pytest.approx(kl, rel=1e-9)

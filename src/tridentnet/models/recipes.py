@@ -22,11 +22,14 @@ RECIPES: dict[str, dict[str, Any]] = {
     },
     "default": {
         # winner-takes-all modes with a mode classifier (mse_mode "closest", prior_ce_weight 1): alive, spread
-        # modes, one of them drivable more often, which the drivable selection then drives (results/README.md)
+        # modes, one of them drivable more often, which the drivable selection then drives; the posterior taught
+        # the same nearest mode (posterior_ce_weight 1) spreads them further, and only trains reliably with the
+        # gradients' norm cut to 10 (grad_clip) (results/README.md)
         "model": {"graph": {"position_scale": 10.0}, "cvae": {"bounds": "soft"},
-                  "loss": {"mse_reduction": "mean", "kl_weight": 1.0, "mse_mode": "closest", "prior_ce_weight": 1.0},
+                  "loss": {"mse_reduction": "mean", "kl_weight": 1.0, "mse_mode": "closest", "prior_ce_weight": 1.0,
+                           "posterior_ce_weight": 1.0},
                   "selection": "drivable"},
-        "optim": {"schedule": "cosine"},
+        "optim": {"schedule": "cosine", "grad_clip": 10.0},
         # not --rotate-deg 3: it gained DAC_FULL on both acceptance sets (3 seeds each) and lost it on the
         # README main job's data, which must beat following the plan (results/README.md)
         "augment": {"rotation_deg": 0.0},
