@@ -598,7 +598,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bounds", choices=("hard", "soft"), help="ablation: clamps or soft bounds (default: the recipe's)")
     p.add_argument("--position-scale", type=float, help="ablation: metres per plan-position unit (recipe's)")
     p.add_argument("--schedule", choices=("constant", "cosine"), help="ablation: learning-rate schedule (recipe's)")
-    p.add_argument("--posterior-ce", type=float, help="ablation: weight of the posterior's closest-mode term")
+    p.add_argument("--posterior-ce", type=float, help="ablation: weight of a cross-entropy teaching the "
+                   "posterior the closest mode (default recipe: 1; reference: 0)")
     p.add_argument("--prior-ce", type=float, help="ablation: weight of a cross-entropy teaching the prior the "
                    "closest mode (with --mse-mode closest: winner-takes-all modes and a mode classifier)")
     p.add_argument("--wta-top-k", type=_positive_int, help="ablation: with --mse-mode closest, the MSE trains "
@@ -613,7 +614,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weight-decay", type=_non_negative_float,
                    help="ablation: decoupled weight decay (AdamW; recipe's: 0)")
     p.add_argument("--grad-clip", type=_non_negative_float, help="ablation: cut the gradients' total norm to "
-                   "this before each step (recipe's: 0, never)")
+                   "this before each step (default recipe: 10; reference: 0, never)")
     p.add_argument("--rotate-deg", type=_non_negative_float, help="augment: turn each scene by up to this many "
                    "degrees (recipe's: 0, off)")
     p.add_argument("--plan-shift", type=_non_negative_float, help="augment: move each sample's plan alone by a "
