@@ -4,8 +4,10 @@ drivable mode selection adds the same model's prior arg-max row)."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
+from pathlib import Path
 
 COLUMNS = ("ade_full", "fde", "mde", "dac_full", "min_ade_12", "wrong_side", "turn_fraction")
 
@@ -57,18 +59,31 @@ def criteria(report: dict) -> None:
         print(f"| {name} | {value} | {'yes' if ok else '**no**'} |")
 
 
-USAGE = "usage: python results/table.py NAME=eval.json [NAME=eval.json ...] | --criteria eval.json"
+def _named_report(arg: str) -> tuple[str, dict]:
+    """NAME=eval.json -> (NAME, the report)."""
+    name, sep, path = arg.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"{arg!r} is not NAME=eval.json")
+    return name, _load(path)
+
+
+def _load(path: str) -> dict:
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError) as error:  # a missing or unreadable report
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def main() -> None:
-    args = sys.argv[1:]
-    if not args or args[0] in ("-h", "--help") or (args[0] == "--criteria" and len(args) != 2) \
-            or (args[0] != "--criteria" and not all("=" in a for a in args)):
-        sys.exit(USAGE)
-    if sys.argv[1:2] == ["--criteria"]:
-        criteria(json.load(open(sys.argv[2])))
+    parser = argparse.ArgumentParser(description="Markdown rows or acceptance checks of evaluation reports.")
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument("reports", nargs="*", default=[], type=_named_report, metavar="NAME=eval.json")
+    group.add_argument("--criteria", type=_load, metavar="eval.json", help="the acceptance checks of one report")
+    args = parser.parse_args()
+    if args.criteria is not None:
+        criteria(args.criteria)
         return
-    reports = [(a.split("=", 1)[0], json.load(open(a.split("=", 1)[1]))) for a in sys.argv[1:]]
+    reports = args.reports
     print("| run | ADE_FULL [95 %] | FDE [95 %] | MDE | DAC_FULL [95 %] | minADE_12 | wrong side | turn fraction | "
           "prior entropy | modes used | mode spread (m) |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
@@ -87,5 +102,5 @@ def main() -> None:
 if __name__ == "__main__":
     try:
         main()
-    except (OSError, ValueError, KeyError) as error:  # a missing, unreadable or foreign report
-        sys.exit(f"table.py: {error}")
+    except KeyError as error:  # a JSON file that is not an evaluation report
+        sys.exit(f"table.py: not an evaluation report (no {error})")
