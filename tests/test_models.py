@@ -151,17 +151,20 @@ def test_recipes_differ_only_where_documented() -> None:
     assert count_parameters(build_model(ref)) == count_parameters(build_model(default)) == 11482193
 
 
-def test_a_saved_recipe_name_gives_its_base_recipes_augmentation(monkeypatch: pytest.MonkeyPatch) -> None:
-    """train(augment=None) augments as the model's recipe says: the base recipe of an ablation name, none for a
-    hand-made config."""
+def test_a_saved_recipe_name_gives_its_base_recipes_training_settings(monkeypatch: pytest.MonkeyPatch) -> None:
+    """train(optim=None, augment=None) trains as the model's recipe says: the base recipe of an ablation name, the
+    authors' settings for a hand-made config."""
     from tridentnet.models import recipes
     from tridentnet.training.augment import AugmentConfig
+    from tridentnet.training.module import OptimConfig
 
     monkeypatch.setitem(recipes.RECIPES, "turned", {**recipes.RECIPES["default"], "augment": {"rotation_deg": 4.0}})
     assert recipes.recipe_augment("turned") == AugmentConfig(rotation_deg=4.0)
     assert recipes.recipe_augment("turned+dropout=0.3") == AugmentConfig(rotation_deg=4.0)
     assert recipes.recipe_augment("custom") == AugmentConfig()
     assert recipes.recipe_augment("reference") == AugmentConfig()
+    assert recipes.recipe_optim("default+dropout=0.3") == OptimConfig(schedule="cosine", grad_clip=10.0)
+    assert recipes.recipe_optim("custom") == recipes.recipe_optim("reference") == OptimConfig()
 
 
 def test_offroad_penalty_is_the_depth_inside_sidewalk() -> None:

@@ -53,7 +53,8 @@ def test_a_non_finite_loss_stops_training_before_the_weights_change() -> None:
 
 def test_a_run_carries_its_loader_config_and_provenance(fixture_dataset: Path, shared_cache: Path,
                                                         tmp_path: Path) -> None:
-    """Targets built 2.5 m apart in training are rebuilt 2.5 m apart by evaluate, from the checkpoint alone."""
+    """Targets built 2.5 m apart in training are rebuilt 2.5 m apart by evaluate, from the checkpoint alone; with
+    no optimiser config, the model's recipe's is trained and saved."""
     from tridentnet import __version__
     from tridentnet.data.config import LoaderConfig
     from tridentnet.training.evaluate import evaluate
@@ -62,13 +63,14 @@ def test_a_run_carries_its_loader_config_and_provenance(fixture_dataset: Path, s
     config = TrainConfig(epochs=1, batch_size=16, accelerator="cpu", devices="1", limit_train_batches=1,
                          limit_val_batches=1)
     run = tmp_path / "run"
-    train(fixture_dataset, run, recipe_model("default"), OptimConfig(), config, cache_dir=shared_cache,
+    train(fixture_dataset, run, recipe_model("default"), None, config, cache_dir=shared_cache,
           loader=LoaderConfig(spacing=2.5))
     for path in (run / "checkpoints" / "last.ckpt", run / "model.safetensors"):
         module = load_checkpoint(path)
         assert module.loader_config is not None and module.loader_config.spacing == 2.5
     hparams = torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["hyper_parameters"]
     assert hparams["provenance"]["version"] == __version__ and hparams["provenance"]["train_cache"].startswith("train-")
+    assert (hparams["optim"]["schedule"], hparams["optim"]["grad_clip"]) == ("cosine", 10.0)
     report = evaluate(run / "model.safetensors", fixture_dataset, cache_dir=shared_cache)
     assert report["loader"]["spacing"] == 2.5
 

@@ -62,10 +62,23 @@ def recipe_part(name: str, part: str, base: Any) -> Any:
     return _replace(base, RECIPES[name][part])
 
 
+def saved_recipe_part(recipe: str, part: str, base: Any) -> Any:
+    """``base`` with the choices for ``part`` of a saved recipe name's base recipe ("default",
+    "default+dropout=0.3", ...); ``base`` unchanged for a config made by hand ("custom")."""
+    name = recipe.split("+", 1)[0]
+    return recipe_part(name, part, base) if name in RECIPES else base
+
+
 def recipe_augment(recipe: str) -> Any:
-    """The training augmentation of a saved recipe name ("default", "default+dropout=0.3", ...): its base
-    recipe's; none for a config made by hand ("custom")."""
+    """The training augmentation of a saved recipe name: its base recipe's; none for a hand-made config."""
     from tridentnet.training.augment import AugmentConfig
 
-    base = recipe.split("+", 1)[0]
-    return recipe_part(base, "augment", AugmentConfig()) if base in RECIPES else AugmentConfig()
+    return saved_recipe_part(recipe, "augment", AugmentConfig())
+
+
+def recipe_optim(recipe: str) -> Any:
+    """The optimiser settings of a saved recipe name (schedule, gradient clip): its base recipe's; the authors'
+    (constant rate, no clip) for a hand-made config."""
+    from tridentnet.training.module import OptimConfig
+
+    return saved_recipe_part(recipe, "optim", OptimConfig())

@@ -122,12 +122,12 @@ def bench_inference(net: TrajectoryGenerator, quick: bool, device: torch.device,
 
 def bench_training(config: ModelConfig, quick: bool, precision: str, cache: SplitCache) -> dict[str, float]:
     """Samples per second of Adam steps at batch 32 with the loader's batched reads from a memory-mapped cache
-    and the recipe's augmentation, as a training step runs them."""
-    from tridentnet.models.recipes import recipe_augment
+    and the recipe's augmentation and gradient clip, as a training step runs them."""
+    from tridentnet.models.recipes import recipe_augment, recipe_optim
     from tridentnet.training.augment import augment_batch
 
     torch.manual_seed(0)
-    augment = recipe_augment(config.recipe)
+    augment, clip = recipe_augment(config.recipe), recipe_optim(config.recipe).grad_clip
     net = build_model(config).train()
     opt = torch.optim.Adam(net.parameters(), lr=1e-4, fused=True)  # as training.module configures it
     data = TrajectoryDataset(cache, config.variant)
@@ -140,6 +140,10 @@ def bench_training(config: ModelConfig, quick: bool, precision: str, cache: Spli
             loss = net(batch)["loss"]
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        grads = [p.grad for p in net.parameters() if p.grad is not None]
+        torch.nn.utils.get_total_norm(grads)  # training logs it every step
+        if clip > 0:
+            torch.nn.utils.clip_grad_norm_(net.parameters(), clip)
         opt.step()
 
     for _ in range(2):

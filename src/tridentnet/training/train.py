@@ -24,7 +24,7 @@ from tridentnet.data.dataset import TrajectoryDataModule
 from tridentnet.interrupts import CtrlC
 from tridentnet.models import ModelConfig
 from tridentnet.models.io import save_model
-from tridentnet.models.recipes import recipe_augment
+from tridentnet.models.recipes import recipe_augment, recipe_optim
 from tridentnet.training.augment import AugmentConfig
 from tridentnet.training.module import OptimConfig, TrajectoryModule, loader_for, read_checkpoint
 
@@ -165,11 +165,17 @@ def _check_same_run(resume: Path, hparams: dict[str, Any], model: ModelConfig, o
                            f"{'; ...' if len(diff) > 3 else ''}); repeat the run's own options")
 
 
-def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config: TrainConfig,
+def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig | None, config: TrainConfig,
           loader: LoaderConfig | None = None, cache_dir: Path | None = None, resume: Path | None = None,
           extra_callbacks: list[Any] | None = None, augment: AugmentConfig | None = None) -> dict[str, Any]:
-    """Train and return a summary (best checkpoint, its val metrics). ``augment`` None: the augmentation of the
-    recipe the model config was made from (``model.recipe``), none for a custom config."""
+    """Train and return a summary (best checkpoint, its val metrics).
+
+    ``optim`` and ``augment`` None: those of the recipe the model config was made from (``model.recipe``), as
+    the CLI trains it; the authors' (no clip, no augmentation) for a custom config. An ``OptimConfig()`` passed
+    in is used as it is: with ``recipe_model("default")`` that drops the recipe's gradient clip.
+    """
+    if optim is None:
+        optim = recipe_optim(model.recipe)
     if augment is None:
         augment = recipe_augment(model.recipe)
     previous = out / "checkpoints"
