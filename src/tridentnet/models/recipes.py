@@ -23,8 +23,8 @@ RECIPES: dict[str, dict[str, Any]] = {
     "default": {
         # winner-takes-all modes with a mode classifier (mse_mode "closest", prior_ce_weight 1): alive, spread
         # modes, one of them drivable more often, which the drivable selection then drives; the gradients' norm
-        # cut to 10 (grad_clip) stops the divergences and gives most of the gain; the posterior taught the same
-        # nearest mode (posterior_ce_weight 1) is measured with it over three seeds, alone on one (results/README.md)
+        # cut to 10 (grad_clip) stops the divergences and gives the displacement and DAC gains; the posterior taught
+        # the same nearest mode (posterior_ce_weight 1) keeps more modes alive at equal accuracy (results/README.md)
         "model": {"graph": {"position_scale": 10.0}, "cvae": {"bounds": "soft"},
                   "loss": {"mse_reduction": "mean", "kl_weight": 1.0, "mse_mode": "closest", "prior_ce_weight": 1.0,
                            "posterior_ce_weight": 1.0},
