@@ -171,6 +171,62 @@ def test_user_errors_are_one_line_without_traceback(tmp_path: Path, fixture_data
     assert not (tmp_path / "r").exists()  # nothing half-written for a bad dataset
 
 
+# Lightning's CSV layout, written by hand: step rows leave the epoch columns empty; a resume in place repeats
+# epoch 2 (killed mid-epoch, then trained again) in logs/resumed-1; the last value of an epoch is the one that counts
+_BEFORE_RESUME = """epoch,step,train/loss_epoch,train/loss_step,val/ade_full
+0,9,,40.0,
+0,19,,30.0,
+0,19,,,3.0
+0,19,25.0,,
+1,39,,12.0,
+1,39,,,2.0
+1,39,11.0,,
+2,49,,9.0,
+"""
+_AFTER_RESUME = """epoch,step,train/loss_epoch,train/loss_step,val/ade_full
+2,59,,8.0,
+2,59,,,1.5
+2,59,8.5,,
+3,79,,7.0,
+3,79,,,1.6
+3,79,7.5,,
+"""
+
+
+def test_curves_reads_a_resumed_run_and_plots_it(tmp_path: Path, trained: Path) -> None:
+    from PIL import Image
+
+    run = tmp_path / "handmade"
+    (run / "logs" / "resumed-1").mkdir(parents=True)
+    (run / "logs" / "metrics.csv").write_text(_BEFORE_RESUME)
+    (run / "logs" / "resumed-1" / "metrics.csv").write_text(_AFTER_RESUME)
+    out = tmp_path / "curves.png"
+    result = run_cli("curves", str(run), str(trained), "--window", "1", "--out", str(out),
+                     "--metrics", "val/ade_full,train/loss_epoch,val/not_logged")
+    assert result.returncode == 0, result.stderr
+    row = next(line.split() for line in result.stdout.splitlines() if line.startswith("handmade"))
+    # four epochs; best 1.5 at epoch 2; last 1.6; the last epoch gained nothing over the best before it
+    assert row[1:] == ["4", "1.5000", "2", "1.6000", "0.0000"]
+    last = json.loads((trained / "summary.json").read_text())["val"]["val/ade_full"]  # training's own record
+    row = next(line.split() for line in result.stdout.splitlines() if line.startswith(trained.name))
+    assert row[1] == "2" and float(row[4]) == pytest.approx(last, abs=1e-4)
+    assert "wrote" in result.stdout and "val/not_logged" not in result.stdout.splitlines()[-1]
+    with Image.open(out) as image:
+        assert image.format == "PNG" and image.width > 400
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temporary left
+
+
+def test_curves_errors_are_one_line(tmp_path: Path) -> None:
+    result = run_cli("curves", str(tmp_path / "nowhere"))
+    assert result.returncode == 2 and "no training log" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    (tmp_path / "logs").mkdir()
+    (tmp_path / "logs" / "metrics.csv").write_bytes(b"\xff\xfe garbage")
+    result = run_cli("curves", str(tmp_path), "--out", str(tmp_path / "c.png"))
+    assert result.returncode == 2 and "not a Lightning metrics.csv" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and not (tmp_path / "c.png").exists()
+
+
 def test_show_draws_a_sample_with_predictions(trained: Path, fixture_dataset: Path, shared_cache: Path,
                                               tmp_path: Path) -> None:
     from PIL import Image

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from tridentnet.models.recipes import recipe_model
+from tridentnet.training.curves import read_curves
 from tridentnet.training.module import OptimConfig
 from tridentnet.training.train import TrainConfig, train
 
@@ -30,11 +31,16 @@ def test_a_crashed_run_resumes_from_its_last_epoch(fixture_dataset: Path, shared
     last = tmp_path / "run" / "checkpoints" / "last.ckpt"
     state = torch.load(last, map_location="cpu", weights_only=True)
     assert state["epoch"] == 0 and state["global_step"] == 2 and "optimizer_states" in state
-    summary = train(fixture_dataset, tmp_path / "resumed", model, OptimConfig(), config, cache_dir=shared_cache,
-                    resume=last)
+    logged_before = (tmp_path / "run" / "logs" / "metrics.csv").read_text()
+    summary = train(fixture_dataset, tmp_path / "run", model, OptimConfig(), config, cache_dir=shared_cache,
+                    resume=last)  # in its own folder, as `tridentnet train --resume RUN/checkpoints/last.ckpt`
     assert summary["epochs"] == 3
-    resumed = torch.load(tmp_path / "resumed" / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=True)
+    resumed = torch.load(last, map_location="cpu", weights_only=True)
     assert resumed["global_step"] == 6
+    # the log of the epoch before the crash survives the resume (Lightning's CSV logger would delete it)
+    assert (tmp_path / "run" / "logs" / "metrics.csv").read_text() == logged_before
+    curves = read_curves(tmp_path / "run")
+    assert curves.epochs("val/ade_full") == [0, 1, 2] and curves.epochs("train/loss_epoch") == [0, 1, 2]
 
 
 def test_a_non_finite_loss_stops_training_before_the_weights_change() -> None:

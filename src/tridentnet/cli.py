@@ -220,6 +220,22 @@ def cmd_aggregate(args: argparse.Namespace) -> None:
         print(f"wrote {args.json}")
 
 
+def cmd_curves(args: argparse.Namespace) -> None:
+    from tridentnet.training.curves import DEFAULT_METRICS, format_plateaus, plot_curves, read_curves
+
+    if args.label and len(args.label) != len(args.runs):
+        raise TridentError(f"--label: {len(args.label)} labels for {len(args.runs)} runs")
+    labels = args.label or [None] * len(args.runs)
+    runs = [read_curves(Path(run), label) for run, label in zip(args.runs, labels, strict=True)]
+    print(format_plateaus(runs, window=args.window))
+    if args.out:
+        out = Path(args.out)
+        _new_file(out, "the plot")
+        metrics = tuple(args.metrics.split(",")) if args.metrics else DEFAULT_METRICS
+        drawn = plot_curves(runs, out, metrics)
+        print(f"wrote {out} ({', '.join(drawn)})")
+
+
 def cmd_show(args: argparse.Namespace) -> None:
     import dataclasses
 
@@ -629,6 +645,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("reports", nargs="+", help="eval.json files written by evaluate --json")
     p.add_argument("--json", help="also write the aggregate here")
     p.set_defaults(func=cmd_aggregate)
+
+    p = sub.add_parser("curves", help="learning curves of training runs: where each plateaued, and a plot")
+    p.add_argument("runs", nargs="+", help="run folders (RUN/logs/metrics.csv) or metrics.csv files")
+    p.add_argument("--out", help="also plot the curves here (PNG)")
+    p.add_argument("--metrics", help="comma-separated logged names to plot (default: validation ADE_FULL, FDE, "
+                   "DAC_FULL, minADE_12, the training loss and gradient norm)")
+    p.add_argument("--label", action="append", help="a name per run, in order (default: the folder name)")
+    p.add_argument("--window", type=_positive_int, default=5,
+                   help="epochs at the end over which the gain in validation ADE_FULL is measured")
+    p.set_defaults(func=cmd_curves)
 
     p = sub.add_parser("show", help="draw a sample (and a checkpoint's predicted modes) as a PNG")
     p.add_argument("dir")

@@ -58,8 +58,21 @@ def _devices(value: str) -> int | str | list[int]:
         raise TridentError(f"--devices: expected auto, a count or a list like 0,1; got {value!r}") from err
 
 
+def _csv_version(out: Path) -> str:
+    """``logs/metrics.csv`` for a new run. Lightning's CSV logger deletes the file it finds, so a run resumed in
+    its own folder logs to ``logs/resumed-<n>/metrics.csv`` instead and keeps the epochs before it
+    (``training.curves`` reads them all, in order)."""
+    logs = out / "logs"
+    if not (logs / "metrics.csv").exists():
+        return ""
+    n = 1
+    while (logs / f"resumed-{n}").exists():
+        n += 1
+    return f"resumed-{n}"
+
+
 def _loggers(out: Path) -> list[Logger]:
-    loggers: list[Logger] = [CSVLogger(out, name="logs", version="")]
+    loggers: list[Logger] = [CSVLogger(out, name="logs", version=_csv_version(out))]
     try:
         import tensorboard  # noqa: F401
         from lightning.pytorch.loggers import TensorBoardLogger
