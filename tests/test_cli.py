@@ -225,6 +225,11 @@ def test_curves_errors_are_one_line(tmp_path: Path) -> None:
     result = run_cli("curves", str(tmp_path), "--out", str(tmp_path / "c.png"))
     assert result.returncode == 2 and "not a Lightning metrics.csv" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1 and not (tmp_path / "c.png").exists()
+    (tmp_path / "logs" / "metrics.csv").write_text(_AFTER_RESUME)
+    result = run_cli("curves", str(tmp_path), "--out", str(tmp_path / "c.xyz"))
+    assert result.returncode == 2 and "Format 'xyz' is not supported" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["logs"]  # neither the plot nor its temporary
 
 
 def test_show_draws_a_sample_with_predictions(trained: Path, fixture_dataset: Path, shared_cache: Path,

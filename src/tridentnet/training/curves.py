@@ -141,6 +141,8 @@ def plot_curves(runs: list[Curves], out: Path, metrics: tuple[str, ...] = DEFAUL
     try:
         fig.savefig(tmp, dpi=110)
         tmp.replace(out)
+    except ValueError as err:  # a suffix matplotlib cannot write
+        raise TridentError(f"{out}: {err}") from err
     finally:
         plt.close(fig)
         tmp.unlink(missing_ok=True)
