@@ -193,6 +193,22 @@ _AFTER_RESUME = """epoch,step,train/loss_epoch,train/loss_step,val/ade_full
 """
 
 
+def test_train_trains_the_recipes_length_unless_told(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    import tridentnet.training.train as training
+
+    seen: list[int] = []
+
+    def record(data: Path, out: Path, model: object, optim: object, config: training.TrainConfig,
+               **kwargs: object) -> dict[str, str]:
+        seen.append(config.epochs)
+        return {"best_checkpoint": ""}
+
+    monkeypatch.setattr(training, "train", record)
+    for extra in ([], ["--recipe", "reference"], ["--epochs", "3"], ["--recipe", "reference", "--epochs", "3"]):
+        assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), *extra]) == 0
+    assert seen == [15, 35, 3, 3]  # default: 15 annealed epochs; reference: the authors' 35
+
+
 def test_curves_reads_a_resumed_run_and_plots_it(tmp_path: Path, trained: Path) -> None:
     from PIL import Image
 

@@ -122,7 +122,7 @@ def cmd_train(args: argparse.Namespace) -> None:
     import dataclasses
 
     from tridentnet.models import ModelConfig
-    from tridentnet.models.recipes import recipe_model, recipe_part
+    from tridentnet.models.recipes import recipe_epochs, recipe_model, recipe_part
     from tridentnet.training.augment import AugmentConfig
     from tridentnet.training.module import OptimConfig
     from tridentnet.training.train import TrainConfig, train
@@ -168,7 +168,8 @@ def cmd_train(args: argparse.Namespace) -> None:
         if value is not None:
             augment = dataclasses.replace(augment, **{field: value})
     config = TrainConfig(
-        epochs=args.epochs, batch_size=args.batch_size, seed=args.seed, checkpoint_every=args.checkpoint_every,
+        epochs=args.epochs or recipe_epochs(args.recipe), batch_size=args.batch_size, seed=args.seed,
+        checkpoint_every=args.checkpoint_every,
         deterministic=args.deterministic,
         num_workers=args.num_workers, accelerator=args.accelerator, devices=args.devices,
         num_nodes=args.num_nodes, strategy=args.strategy, precision=args.precision,
@@ -589,9 +590,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default="tridentnet_v2", choices=("tridentnet_v2", "tridentnet"))
     p.add_argument("--variant", default="stpf", choices=("pf", "stpf", "stcpf"))
     p.add_argument("--recipe", default="default", choices=("default", "reference"),
-                   help="default: soft bounds, scaled plan, cosine schedule; reference: the authors' math exactly")
+                   help="default: soft bounds, scaled plan, cosine schedule over 15 epochs; reference: the "
+                   "authors' math exactly, 35 epochs")
     p.add_argument("--out", help="run folder (default runs/<model>-<variant>)")
-    p.add_argument("--epochs", type=_positive_int, default=35)
+    p.add_argument("--epochs", type=_positive_int,
+                   help="default: the recipe's (default 15, cosine-annealed; reference 35, the authors')")
     p.add_argument("--batch-size", type=_positive_int, default=32)
     p.add_argument("--lr", type=_positive_float, default=9e-4)
     p.add_argument("--seed", type=int, default=0, help="fixes initialisation, shuffling and augmentation")

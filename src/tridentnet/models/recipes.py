@@ -1,8 +1,9 @@
 """Named training recipes: ``reference`` (the authors' math exactly) and ``default`` (what trains best here).
 
-A recipe fixes the model's numerical choices (bounds, plan scaling, loss balance) and the optimiser's
-schedule. It is saved with the weights (``ModelConfig.recipe``) and reported by ``evaluate``. Every
-departure of ``default`` from ``reference`` is listed in docs/decisions.md and measured in results/README.md.
+A recipe fixes the model's numerical choices (bounds, plan scaling, loss balance), the optimiser's
+schedule and the training length. It is saved with the weights (``ModelConfig.recipe``) and reported by
+``evaluate``. Every departure of ``default`` from ``reference`` is listed in docs/decisions.md and measured
+in results/README.md.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ RECIPES: dict[str, dict[str, Any]] = {
                   "loss": {"mse_reduction": "mean", "kl_weight": 1.0}, "selection": "prior"},
         "optim": {"schedule": "constant"},
         "augment": {"rotation_deg": 0.0},
+        "epochs": 35,  # the authors'
     },
     "default": {
         # winner-takes-all modes with a mode classifier (mse_mode "closest", prior_ce_weight 1): alive, spread
@@ -33,6 +35,9 @@ RECIPES: dict[str, dict[str, Any]] = {
         # not --rotate-deg 3: it gained DAC_FULL on both acceptance sets (3 seeds each) and lost it on the
         # README main job's data, which must beat following the plan (results/README.md)
         "augment": {"rotation_deg": 0.0},
+        # the cosine schedule annealed over 15 epochs: 35 gain displacement but shrink the modes into one (spread
+        # 1.4 -> 0.5 m) and lose DAC_FULL with them (0.91 -> 0.85, intersection set; results/README.md)
+        "epochs": 15,
     },
 }
 RECIPE_NAMES = tuple(RECIPES)
@@ -67,6 +72,13 @@ def saved_recipe_part(recipe: str, part: str, base: Any) -> Any:
     "default+dropout=0.3", ...); ``base`` unchanged for a config made by hand ("custom")."""
     name = recipe.split("+", 1)[0]
     return recipe_part(name, part, base) if name in RECIPES else base
+
+
+def recipe_epochs(name: str) -> int:
+    """The training length of recipe ``name`` (what `tridentnet train --recipe NAME` trains without --epochs)."""
+    if name not in RECIPES:
+        raise TridentError(f"unknown recipe {name!r}; choose one of {', '.join(RECIPE_NAMES)}")
+    return int(RECIPES[name]["epochs"])
 
 
 def recipe_augment(recipe: str) -> Any:

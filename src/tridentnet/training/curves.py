@@ -69,7 +69,9 @@ def read_curves(run: Path, name: str | None = None) -> Curves:
         _read_csv(path, values)
     if not values:
         raise TridentError(f"{run}: its training log holds no logged values yet")
-    return Curves(name or (run.parent.parent.name if run.suffix == ".csv" else run.name), values)
+    if name is None:  # the run folder's name; a CSV renamed on its own (seed0.csv) names itself
+        name = run.name if run.suffix != ".csv" else run.parent.parent.name if run.name == "metrics.csv" else run.stem
+    return Curves(name, values)
 
 
 @dataclass(frozen=True)
