@@ -53,18 +53,22 @@ def _replace(config: Any, changes: dict[str, Any]) -> Any:
     return dataclasses.replace(config, **fields)
 
 
-def recipe_model(name: str, base: ModelConfig | None = None) -> ModelConfig:
-    """``base`` (default: the default ModelConfig) with recipe ``name``'s model choices."""
+def _recipe(name: str) -> dict[str, Any]:
     if name not in RECIPES:
         raise TridentError(f"unknown recipe {name!r}; choose one of {', '.join(RECIPE_NAMES)}")
-    return _replace(base or ModelConfig(), {**RECIPES[name]["model"], "recipe": name})
+    return RECIPES[name]
+
+
+def recipe_model(name: str, base: ModelConfig | None = None) -> ModelConfig:
+    """``base`` (default: the default ModelConfig) with recipe ``name``'s model choices."""
+    recipe = _recipe(name)
+    return _replace(base or ModelConfig(), {**recipe["model"], "recipe": name})
 
 
 def recipe_part(name: str, part: str, base: Any) -> Any:
     """``base`` (an OptimConfig for part "optim", an AugmentConfig for "augment") with recipe ``name``'s choices."""
-    if name not in RECIPES:
-        raise TridentError(f"unknown recipe {name!r}; choose one of {', '.join(RECIPE_NAMES)}")
-    return _replace(base, RECIPES[name][part])
+    recipe = _recipe(name)
+    return _replace(base, recipe[part])
 
 
 def saved_recipe_part(recipe: str, part: str, base: Any) -> Any:
@@ -76,9 +80,8 @@ def saved_recipe_part(recipe: str, part: str, base: Any) -> Any:
 
 def recipe_epochs(name: str) -> int:
     """The training length of recipe ``name`` (what `tridentnet train --recipe NAME` trains without --epochs)."""
-    if name not in RECIPES:
-        raise TridentError(f"unknown recipe {name!r}; choose one of {', '.join(RECIPE_NAMES)}")
-    return int(RECIPES[name]["epochs"])
+    recipe = _recipe(name)
+    return int(recipe["epochs"])
 
 
 def recipe_augment(recipe: str) -> Any:
