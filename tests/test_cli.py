@@ -196,17 +196,21 @@ _AFTER_RESUME = """epoch,step,train/loss_epoch,train/loss_step,val/ade_full
 def test_train_trains_the_recipes_length_unless_told(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     import tridentnet.training.train as training
 
-    seen: list[int] = []
+    seen: list[tuple[int | None, int | None]] = []
 
     def record(data: Path, out: Path, model: object, optim: object, config: training.TrainConfig,
-               **kwargs: object) -> dict[str, str]:
-        seen.append(config.epochs)
-        return {"best_checkpoint": ""}
+               **kwargs: object) -> dict[str, object]:
+        seen.append((config.epochs, config.steps))
+        return {"best_checkpoint": "", "epochs": 0, "steps": 0}
 
     monkeypatch.setattr(training, "train", record)
-    for extra in ([], ["--recipe", "reference"], ["--epochs", "3"], ["--recipe", "reference", "--epochs", "3"]):
+    for extra in ([], ["--recipe", "reference"], ["--epochs", "3"], ["--recipe", "reference", "--epochs", "3"],
+                  ["--steps", "700"], ["--recipe", "reference", "--steps", "700"]):
         assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), *extra]) == 0
-    assert seen == [15, 35, 3, 3]  # default: 15 annealed epochs; reference: the authors' 35
+    # default: 4,900 annealed steps, in whole epochs; reference: the authors' 35 epochs
+    assert seen == [(None, 4900), (35, None), (3, None), (3, None), (None, 700), (None, 700)]
+    result = run_cli("train", "--data", str(tmp_path), "--epochs", "3", "--steps", "700")
+    assert result.returncode != 0 and len(result.stderr.strip().splitlines()) == 1 and "--steps" in result.stderr
 
 
 def test_curves_reads_a_resumed_run_and_plots_it(tmp_path: Path, trained: Path) -> None:

@@ -165,7 +165,7 @@ def test_a_saved_recipe_name_gives_its_base_recipes_training_settings(monkeypatc
     assert recipes.recipe_augment("reference") == AugmentConfig()
     assert recipes.recipe_optim("default+dropout=0.3") == OptimConfig(schedule="cosine", grad_clip=10.0)
     assert recipes.recipe_optim("custom") == recipes.recipe_optim("reference") == OptimConfig()
-    assert recipes.recipe_epochs("default") == 15 and recipes.recipe_epochs("reference") == 35
+    assert recipes.recipe_length("default") == (None, 4900) and recipes.recipe_length("reference") == (35, None)
 
 
 def test_offroad_penalty_is_the_depth_inside_sidewalk() -> None:

@@ -22,7 +22,8 @@ class _Crash(L.Callback):
 
 
 def test_a_crashed_run_resumes_from_its_last_epoch(fixture_dataset: Path, shared_cache: Path, tmp_path: Path) -> None:
-    config = TrainConfig(epochs=3, batch_size=16, accelerator="cpu", devices="1", limit_train_batches=2,
+    """A length in steps, 5 at 2 batches an epoch, trains 3 whole epochs (6 steps), resumed or not."""
+    config = TrainConfig(epochs=None, steps=5, batch_size=16, accelerator="cpu", devices="1", limit_train_batches=2,
                          limit_val_batches=1, checkpoint_every=5)
     model = recipe_model("default")
     with pytest.raises(RuntimeError, match="simulated crash"):
@@ -34,13 +35,28 @@ def test_a_crashed_run_resumes_from_its_last_epoch(fixture_dataset: Path, shared
     logged_before = (tmp_path / "run" / "logs" / "metrics.csv").read_text()
     summary = train(fixture_dataset, tmp_path / "run", model, OptimConfig(), config, cache_dir=shared_cache,
                     resume=last)  # in its own folder, as `tridentnet train --resume RUN/checkpoints/last.ckpt`
-    assert summary["epochs"] == 3
+    assert (summary["epochs"], summary["steps"]) == (3, 6)
     resumed = torch.load(last, map_location="cpu", weights_only=True)
     assert resumed["global_step"] == 6
     # the log of the epoch before the crash survives the resume (Lightning's CSV logger would delete it)
     assert (tmp_path / "run" / "logs" / "metrics.csv").read_text() == logged_before
     curves = read_curves(tmp_path / "run")
     assert curves.epochs("val/ade_full") == [0, 1, 2] and curves.epochs("train/loss_epoch") == [0, 1, 2]
+
+
+def test_a_length_in_steps_is_whole_epochs() -> None:
+    from tridentnet.training.train import epochs_for_steps
+
+    # the stretched intersection set: 10,626 training samples in 333 batches of 32; 14 epochs are 4,662 steps
+    assert epochs_for_steps(4900, 10626, 32) == 15
+    assert epochs_for_steps(4995, 10626, 32) == 15 and epochs_for_steps(4996, 10626, 32) == 16
+    assert epochs_for_steps(4900, 22152, 32) == 8  # the nominal set: 693 batches, 7 epochs are 4,851 steps
+    # two processes: 5,313 samples each, 167 batches (166 full and one of 1); 29 epochs are 4,843 steps
+    assert epochs_for_steps(4900, 10626, 32, world_size=2) == 30
+    assert epochs_for_steps(4, 65, 32, world_size=2) == 2  # 33 samples a rank, one padded: 2 batches an epoch
+    assert epochs_for_steps(10, 10626, 32, limit_batches=3) == 4  # at most 3 batches an epoch
+    assert epochs_for_steps(10, 640, 32, limit_batches=0.25) == 2  # a quarter of 20 batches: 5
+    assert epochs_for_steps(1, 5, 32) == 1
 
 
 def test_a_non_finite_loss_stops_training_before_the_weights_change() -> None:

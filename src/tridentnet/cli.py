@@ -122,7 +122,7 @@ def cmd_train(args: argparse.Namespace) -> None:
     import dataclasses
 
     from tridentnet.models import ModelConfig
-    from tridentnet.models.recipes import recipe_epochs, recipe_model, recipe_part
+    from tridentnet.models.recipes import recipe_length, recipe_model, recipe_part
     from tridentnet.training.augment import AugmentConfig
     from tridentnet.training.module import OptimConfig
     from tridentnet.training.train import TrainConfig, train
@@ -167,8 +167,9 @@ def cmd_train(args: argparse.Namespace) -> None:
                          ("plan_rotation_deg", args.plan_rotate_deg)):
         if value is not None:
             augment = dataclasses.replace(augment, **{field: value})
+    epochs, steps = (args.epochs, None) if args.epochs or args.steps else recipe_length(args.recipe)
     config = TrainConfig(
-        epochs=args.epochs or recipe_epochs(args.recipe), batch_size=args.batch_size, seed=args.seed,
+        epochs=epochs, steps=args.steps or steps, batch_size=args.batch_size, seed=args.seed,
         checkpoint_every=args.checkpoint_every,
         deterministic=args.deterministic,
         num_workers=args.num_workers, accelerator=args.accelerator, devices=args.devices,
@@ -180,7 +181,8 @@ def cmd_train(args: argparse.Namespace) -> None:
     summary = train(Path(args.data), out, model, optim, config,
                     cache_dir=Path(args.cache_dir) if args.cache_dir else None,
                     resume=Path(args.resume) if args.resume else None, augment=augment)
-    print(f"best checkpoint: {summary['best_checkpoint']}")
+    print(f"trained {summary['epochs']} epochs, {summary['steps']} steps; "
+          f"best checkpoint: {summary['best_checkpoint']}")
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
@@ -590,11 +592,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default="tridentnet_v2", choices=("tridentnet_v2", "tridentnet"))
     p.add_argument("--variant", default="stpf", choices=("pf", "stpf", "stcpf"))
     p.add_argument("--recipe", default="default", choices=("default", "reference"),
-                   help="default: soft bounds, scaled plan, cosine schedule over 15 epochs; reference: the "
-                   "authors' math exactly, 35 epochs")
+                   help="default: soft bounds, scaled plan, cosine schedule over about 4,900 steps; reference: "
+                   "the authors' math exactly, 35 epochs")
     p.add_argument("--out", help="run folder (default runs/<model>-<variant>)")
-    p.add_argument("--epochs", type=_positive_int,
-                   help="default: the recipe's (default 15, cosine-annealed; reference 35, the authors')")
+    length = p.add_mutually_exclusive_group()
+    length.add_argument("--epochs", type=_positive_int,
+                        help="default: the recipe's length (default: 4,900 steps; reference: 35 epochs)")
+    length.add_argument("--steps", type=_positive_int,
+                        help="train the fewest whole epochs that make at least this many optimiser steps "
+                        "(the default recipe's length: 4900, cosine-annealed)")
     p.add_argument("--batch-size", type=_positive_int, default=32)
     p.add_argument("--lr", type=_positive_float, default=9e-4)
     p.add_argument("--seed", type=int, default=0, help="fixes initialisation, shuffling and augmentation")

@@ -35,9 +35,10 @@ RECIPES: dict[str, dict[str, Any]] = {
         # not --rotate-deg 3: it gained DAC_FULL on both acceptance sets (3 seeds each) and lost it on the
         # README main job's data, which must beat following the plan (results/README.md)
         "augment": {"rotation_deg": 0.0},
-        # the cosine schedule annealed over 15 epochs: 35 gain displacement but shrink the modes into one (spread
-        # 1.4 -> 0.5 m) and lose DAC_FULL with them (0.91 -> 0.85, intersection set; results/README.md)
-        "epochs": 15,
+        # the cosine schedule annealed over about 5,000 steps, whole epochs (15 on the intersection set, 8 on the
+        # nominal set): more steps gain displacement but shrink the modes towards one (spread 1.4 -> 0.5 m) and
+        # lose DAC_FULL with them (intersection set, 35 epochs; the nominal set, 15 epochs; results/README.md)
+        "steps": 4900,
     },
 }
 RECIPE_NAMES = tuple(RECIPES)
@@ -78,10 +79,11 @@ def saved_recipe_part(recipe: str, part: str, base: Any) -> Any:
     return recipe_part(name, part, base) if name in RECIPES else base
 
 
-def recipe_epochs(name: str) -> int:
-    """The training length of recipe ``name`` (what `tridentnet train --recipe NAME` trains without --epochs)."""
+def recipe_length(name: str) -> tuple[int | None, int | None]:
+    """The training length of recipe ``name`` as (epochs, steps), one of them None: what `tridentnet train
+    --recipe NAME` trains without --epochs or --steps (a length in steps: the fewest whole epochs that make it)."""
     recipe = _recipe(name)
-    return int(recipe["epochs"])
+    return recipe.get("epochs"), recipe.get("steps")
 
 
 def recipe_augment(recipe: str) -> Any:

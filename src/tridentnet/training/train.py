@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import random
 import warnings
 from dataclasses import dataclass
@@ -31,7 +32,10 @@ from tridentnet.training.module import OptimConfig, TrajectoryModule, loader_for
 
 @dataclass(frozen=True)
 class TrainConfig:
-    epochs: int = 35
+    # the training length: ``epochs`` whole epochs; or, with epochs None, the fewest whole epochs that make at
+    # least ``steps`` optimiser steps on this data (epochs_for_steps), so one length suits a set of any size
+    epochs: int | None = 35
+    steps: int | None = None
     batch_size: int = 32
     seed: int = 0
     checkpoint_every: int = 5  # epochs
@@ -136,7 +140,7 @@ def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | N
                           enable_version_counter=False)
     return L.Trainer(
         default_root_dir=out,
-        max_epochs=config.epochs,
+        max_epochs=config.epochs or 1,  # a length in steps sets it once the data is known (train)
         accelerator=config.accelerator,
         devices=_devices(config.devices),
         num_nodes=config.num_nodes,
@@ -149,6 +153,22 @@ def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | N
         log_every_n_steps=config.log_every_n_steps,
         deterministic=config.deterministic,
     )
+
+
+def epochs_for_steps(steps: int, samples: int, batch_size: int, world_size: int = 1,
+                     limit_batches: int | float = 1.0) -> int:
+    """The fewest whole epochs that make at least ``steps`` optimiser steps on ``samples`` training samples.
+
+    Each of the ``world_size`` processes sees ceil(samples / world_size) of them (the distributed sampler pads the
+    ranks to equal length) in batches of ``batch_size``, the last one short; ``limit_batches`` is Lightning's
+    ``limit_train_batches`` (an int caps the batches per epoch, a float keeps that fraction of them).
+    """
+    batches = math.ceil(math.ceil(samples / world_size) / batch_size)
+    if isinstance(limit_batches, int):
+        batches = min(batches, limit_batches)
+    else:
+        batches = max(1, int(batches * limit_batches))
+    return max(1, math.ceil(steps / max(1, batches)))
 
 
 def _flatten(prefix: str, value: Any) -> dict[str, Any]:
@@ -217,6 +237,13 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig | None, 
         config=loader_for(model, loader), cache_dir=cache_dir, need_raster=model.model == "tridentnet",
     )
     datamodule.prepare_data()  # build caches up front so errors surface before any process is launched
+    if config.epochs is None:
+        if not config.steps:
+            raise TridentError("train: give a training length, in epochs or in steps")
+        datamodule.setup("fit")
+        trainer.fit_loop.max_epochs = epochs_for_steps(config.steps, len(datamodule.datasets["train"]),
+                                                       config.batch_size, trainer.world_size,
+                                                       config.limit_train_batches)
     loader_config = loader_for(model, loader)
     provenance = {"version": __version__, "data": str(Path(data).resolve()),
                   "train_cache": datamodule._cache(datamodule.train_split).path.name}  # split-<content hash>
@@ -234,7 +261,8 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig | None, 
         for callback in trainer.callbacks:
             if isinstance(callback, CtrlCCallback):
                 callback.ctrl_c.restore()
-    summary: dict[str, Any] = {"model": model.name, "epochs": trainer.current_epoch, "out": str(out)}
+    summary: dict[str, Any] = {"model": model.name, "epochs": trainer.current_epoch, "steps": trainer.global_step,
+                               "out": str(out)}
     best = trainer.checkpoint_callbacks[1]
     summary["best_checkpoint"] = getattr(best, "best_model_path", "")
     summary["val"] = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
