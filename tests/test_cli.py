@@ -137,6 +137,42 @@ def test_evaluate_prints_table_and_writes_json(trained: Path, fixture_dataset: P
     assert main(["aggregate", str(tmp_path / "nope.json")]) == 2
 
 
+def test_evaluate_scores_several_checkpoints_one_report_each(trained: Path, fixture_dataset: Path,
+                                                             shared_cache: Path, tmp_path: Path,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    ckpts = [str(trained / "checkpoints" / f"epoch00{i}.ckpt") for i in (0, 1)]
+    common = ["--data", str(fixture_dataset), "--cache-dir", str(shared_cache)]
+    single = tmp_path / "single.json"
+    assert main(["evaluate", "--checkpoint", ckpts[1], *common, "--json", str(single)]) == 0
+    folder = tmp_path / "reports"
+    capsys.readouterr()
+    assert main(["evaluate", "--checkpoint", *ckpts, *common, "--json-dir", str(folder)]) == 0
+    printed = capsys.readouterr().out
+    names = [f"{trained.name}-epoch000.json", f"{trained.name}-epoch001.json"]
+    assert sorted(p.name for p in folder.iterdir()) == names
+    alone = json.loads(single.read_text())["results"]
+    batch = json.loads((folder / names[1]).read_text())
+    assert batch["checkpoint"] == ckpts[1]
+    assert batch["results"]["TridentNetV2-STPF"]["ade_full"] == pytest.approx(alone["TridentNetV2-STPF"]["ade_full"])
+    rows = {line.split()[0]: line.split()[1:] for line in printed.splitlines() if line.strip()}
+    for name in names:
+        model = json.loads((folder / name).read_text())["results"]["TridentNetV2-STPF"]
+        row = rows[name.removesuffix(".json")]  # ADE_FULL, FDE, DAC_FULL, MIN_ADE_12, NLL, ratio, spread, entropy
+        assert float(row[0]) == pytest.approx(model["ade_full"], abs=1e-4)
+        assert float(row[5]) == pytest.approx(model["min_ade_12"] / model["ade_full"], abs=1e-4)
+    assert float(rows["ground"][2]) == 0.0  # "ground truth": ADE_FULL, FDE 0
+    before = {p.name: p.read_bytes() for p in folder.iterdir()}
+    for args, message in (([*ckpts, "--json", str(tmp_path / "x.json")], "one checkpoint only"),
+                          ([*ckpts, "--json-dir", str(folder)], "exists"),
+                          ([ckpts[0], ckpts[0], "--json-dir", str(tmp_path / "twice")], "two checkpoints"),
+                          ([ckpts[0], str(tmp_path / "nope.ckpt"), "--json-dir", str(tmp_path / "new")], "no such")):
+        assert main(["evaluate", "--checkpoint", *args, *common]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1
+    assert {p.name: p.read_bytes() for p in folder.iterdir()} == before
+    assert not (tmp_path / "new").exists() and not (tmp_path / "twice").exists() and not (tmp_path / "x.json").exists()
+
+
 def test_raster_baseline_trains_and_evaluates(fixture_dataset: Path, shared_cache: Path, tmp_path: Path,
                                               capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["train", "--data", str(fixture_dataset), "--model", "tridentnet", "--out", str(tmp_path),

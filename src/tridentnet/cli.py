@@ -185,24 +185,60 @@ def cmd_train(args: argparse.Namespace) -> None:
           f"best checkpoint: {summary['best_checkpoint']}")
 
 
+def _report_name(checkpoint: Path) -> str:
+    """The report file stem of a checkpoint: RUN/checkpoints/epoch004.ckpt -> RUN-epoch004, RUN/model.safetensors
+    -> RUN-model."""
+    folder = checkpoint.parent.parent if checkpoint.parent.name == "checkpoints" else checkpoint.parent
+    return f"{folder.resolve().name}-{checkpoint.stem}"
+
+
+def _report_files(checkpoints: list[Path], folder: Path) -> list[Path]:
+    """One new report file per checkpoint in ``folder``; refused before any work if two would share a name or one
+    exists already."""
+    if folder.exists() and not folder.is_dir():
+        raise TridentError(f"{folder}: is a file; --json-dir needs a folder")
+    files = [folder / f"{_report_name(c)}.json" for c in checkpoints]
+    for file in files:
+        if files.count(file) > 1:
+            raise TridentError(f"{file}: two checkpoints would write this report; score them in two commands")
+        if file.exists():
+            raise TridentError(f"{file}: exists; choose a new --json-dir (nothing was overwritten)")
+    return files
+
+
 def cmd_evaluate(args: argparse.Namespace) -> None:
     import torch
 
-    from tridentnet.training.evaluate import evaluate, format_report, write_json
+    from tridentnet.training.evaluate import evaluate, format_checkpoints, format_report, write_json
 
+    checkpoints = [Path(c) for c in args.checkpoint]
+    if args.json and len(checkpoints) > 1:
+        raise TridentError("--json: one checkpoint only; --json-dir DIR writes one report per checkpoint")
     if args.json:
         _new_file(Path(args.json), "--json")
+    files = _report_files(checkpoints, Path(args.json_dir)) if args.json_dir else []
+    for checkpoint in checkpoints:
+        if not checkpoint.is_file():
+            raise TridentError(f"{checkpoint}: no such checkpoint")
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise TridentError(f"--device {args.device}: this torch build sees no CUDA device (try --device cpu)")
     if args.device.startswith("mps") and not torch.backends.mps.is_available():
         raise TridentError(f"--device {args.device}: no Apple MPS device here (try --device cpu)")
-    report = evaluate(Path(args.checkpoint), Path(args.data), split=args.split, batch_size=args.batch_size,
-                      device=args.device, cache_dir=Path(args.cache_dir) if args.cache_dir else None,
-                      precision=args.precision, backend=args.backend, selection=args.selection)
-    print(format_report(report))
-    if args.json:
-        write_json(Path(args.json), report)
-        print(f"wrote {args.json}")
+    reports = {}
+    for i, checkpoint in enumerate(checkpoints):
+        report = evaluate(checkpoint, Path(args.data), split=args.split, batch_size=args.batch_size,
+                          device=args.device, cache_dir=Path(args.cache_dir) if args.cache_dir else None,
+                          precision=args.precision, backend=args.backend, selection=args.selection)
+        reports[_report_name(checkpoint) if len(checkpoints) > 1 else str(checkpoint)] = report
+        if len(checkpoints) == 1:
+            print(format_report(report))
+        for path in ([Path(args.json)] if args.json else []) + files[i : i + 1]:
+            write_json(path, report)
+            print(f"wrote {path}")
+    if len(checkpoints) > 1:
+        print(f"{args.split} split of {args.data}; min_ade_12_ratio: minADE_12 / ADE_FULL, spread_m: how far apart the "
+              "modes end, entropy: the prior's (nats)")
+        print(format_checkpoints(reports))
 
 
 def cmd_aggregate(args: argparse.Namespace) -> None:
@@ -677,11 +713,13 @@ def build_parser() -> argparse.ArgumentParser:
                    "red where it differs)")
     p.set_defaults(func=cmd_show)
 
-    p = sub.add_parser("evaluate", help="the paper's metrics for a checkpoint on a dataset split")
-    p.add_argument("--checkpoint", required=True)
+    p = sub.add_parser("evaluate", help="the paper's metrics for a checkpoint (or several) on a dataset split")
+    p.add_argument("--checkpoint", required=True, nargs="+",
+                   help="a .ckpt or model.safetensors; several (e.g. RUN/checkpoints/epoch*.ckpt) print one row each")
     p.add_argument("--data", required=True)
     p.add_argument("--split", default="test")
-    p.add_argument("--json", help="also write the results to this JSON file")
+    p.add_argument("--json", help="also write the results to this JSON file (one checkpoint)")
+    p.add_argument("--json-dir", help="also write one report per checkpoint into this folder, as RUN-NAME.json")
     p.add_argument("--batch-size", type=_positive_int, default=64)
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--cache-dir")

@@ -178,6 +178,26 @@ def format_report(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+CHECKPOINT_COLUMNS = ("ade_full", "fde", "dac_full", "min_ade_12", "nll")
+
+
+def format_checkpoints(reports: dict[str, dict[str, Any]]) -> str:
+    """One row per scored checkpoint (named by the keys of ``reports``), with how far apart its modes are, then
+    the first report's follow-the-plan and ground-truth rows: the checkpoints of a run, or several runs, at a
+    glance."""
+    rows: dict[str, dict[str, float]] = {}
+    for name, report in reports.items():
+        model = next(iter(report["results"].values()))
+        rows[name] = {**{k: model[k] for k in CHECKPOINT_COLUMNS},
+                      "min_ade_12_ratio": model["min_ade_12"] / max(model["ade_full"], 1e-9),
+                      "spread_m": report["modes"]["final_point_spread_m"],
+                      "entropy": report["modes"]["entropy_mean"]}
+    first = next(iter(reports.values()))["results"]
+    for name in ("follow the plan", GROUND_TRUTH):
+        rows[name] = {k: first[name][k] for k in ("ade_full", "fde", "dac_full")}
+    return format_table(rows, (*CHECKPOINT_COLUMNS, "min_ade_12_ratio", "spread_m", "entropy"))
+
+
 def format_table(results: dict[str, dict[str, float]], columns: tuple[str, ...]) -> str:
     """An aligned text table: one row per method, the given metric columns ('-' where absent)."""
     width = max(len(name) for name in results) + 2
