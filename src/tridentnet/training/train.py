@@ -6,6 +6,7 @@ import json
 import logging
 import math
 import random
+import sys
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -241,9 +242,13 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig | None, 
         if not config.steps:
             raise TridentError("train: give a training length, in epochs or in steps")
         datamodule.setup("fit")
-        trainer.fit_loop.max_epochs = epochs_for_steps(config.steps, len(datamodule.datasets["train"]),
-                                                       config.batch_size, trainer.world_size,
-                                                       config.limit_train_batches)
+        samples = len(datamodule.datasets["train"])
+        epochs = epochs_for_steps(config.steps, samples, config.batch_size, trainer.world_size,
+                                  config.limit_train_batches)
+        trainer.fit_loop.max_epochs = epochs
+        if trainer.is_global_zero:
+            print(f"training {epochs} epochs: the fewest that make {config.steps} steps of {config.batch_size} "
+                  f"on {samples} samples and {trainer.world_size} device(s)", file=sys.stderr)
     loader_config = loader_for(model, loader)
     provenance = {"version": __version__, "data": str(Path(data).resolve()),
                   "train_cache": datamodule._cache(datamodule.train_split).path.name}  # split-<content hash>
