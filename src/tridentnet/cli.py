@@ -229,7 +229,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
         report = evaluate(checkpoint, Path(args.data), split=args.split, batch_size=args.batch_size,
                           device=args.device, cache_dir=Path(args.cache_dir) if args.cache_dir else None,
                           precision=args.precision, backend=args.backend, selection=args.selection)
-        reports[_report_name(checkpoint) if len(checkpoints) > 1 else str(checkpoint)] = report
+        reports[_report_name(checkpoint)] = report
         if len(checkpoints) == 1:
             print(format_report(report))
         for path in ([Path(args.json)] if args.json else []) + files[i : i + 1]:

@@ -35,9 +35,10 @@ RECIPES: dict[str, dict[str, Any]] = {
         # not --rotate-deg 3: it gained DAC_FULL on both acceptance sets (3 seeds each) and lost it on the
         # README main job's data, which must beat following the plan (results/README.md)
         "augment": {"rotation_deg": 0.0},
-        # the cosine schedule annealed over about 5,000 steps, whole epochs (15 on the intersection set, 8 on the
-        # nominal set): more steps gain displacement but shrink the modes towards one (spread 1.4 -> 0.5 m) and
-        # lose DAC_FULL with them (intersection set, 35 epochs; the nominal set, 15 epochs; results/README.md)
+        # the cosine schedule annealed over 4,900 steps in whole epochs (15 on the intersection set, 8 on the
+        # nominal set): twice as many gain a little displacement but shrink the modes towards one (spread 1.4 ->
+        # 0.5 m and 0.91 -> 0.85 DAC_FULL at 35 epochs on the intersection set; 2.4 -> 1.3 m at 15 on the nominal
+        # set; results/README.md)
         "steps": 4900,
     },
 }
