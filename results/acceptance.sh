@@ -1,14 +1,16 @@
 #!/usr/bin/env bash
 # The acceptance runs of results/README.md: NominalScenes-sized and IntersectionScenes-sized sets generated from
-# the embedded Helsinki map (a sample every 8 frames), TridentNetV2-STPF, EPOCHS epochs, seeds 0..2 with the
-# default recipe and seed 0 with the reference recipe; every run evaluated on its test split, then the seeds
-# aggregated.   bash results/acceptance.sh [OUT] [EPOCHS]    (2-core CPU: ~1 min an epoch on the nominal set)
+# the embedded Helsinki map (a sample every 8 frames), TridentNetV2-STPF, seeds 0..2 with the default recipe and
+# seed 0 with the reference recipe, each for its recipe's length (default: 4,900 steps in whole epochs; reference:
+# 35 epochs) or for EPOCHS epochs where given; every run evaluated on its test split, then the seeds aggregated.
+#   bash results/acceptance.sh [OUT] [EPOCHS]    (2-core CPU: ~1 min an epoch on the nominal set)
 # STRETCHED=1: the same test splits, four times the training drives, spread over the map and three stretched
 # copies of it (generate --warps 3 --train-samples; results/README.md, "Stretched maps"); ~4x the time an epoch
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-runs/acceptance}
-EPOCHS=${2:-15}
+EPOCHS=${2:-}
+LENGTH=(); [ -n "$EPOCHS" ] && LENGTH=(--epochs "$EPOCHS")
 T=.venv/bin/tridentnet
 SUFFIX=""; declare -A MORE=([nominal]="" [intersection]="")
 if [ "${STRETCHED:-0}" = 1 ]; then
@@ -24,7 +26,7 @@ run() {  # preset, recipe, seed
   [ -f "$dir/eval.json" ] && return 0
   if [ -f "$dir/checkpoints/last.ckpt" ]; then resume=(--resume "$dir/checkpoints/last.ckpt"); mv "$dir" "$dir.part"
     resume=(--resume "$dir.part/checkpoints/last.ckpt"); else resume=(); fi
-  $T train --data data/$1-every8$SUFFIX --recipe "$2" --seed "$3" --epochs "$EPOCHS" --out "$dir" --cache-dir data/cache \
+  $T train --data data/$1-every8$SUFFIX --recipe "$2" --seed "$3" "${LENGTH[@]}" --out "$dir" --cache-dir data/cache \
       --accelerator cpu --devices 1 "${resume[@]}"
   $T evaluate --checkpoint "$dir/checkpoints/best.ckpt" --data data/$1-every8$SUFFIX --cache-dir data/cache \
       --json "$dir/eval.json"
