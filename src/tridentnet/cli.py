@@ -628,8 +628,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default="tridentnet_v2", choices=("tridentnet_v2", "tridentnet"))
     p.add_argument("--variant", default="stpf", choices=("pf", "stpf", "stcpf"))
     p.add_argument("--recipe", default="default", choices=("default", "reference"),
-                   help="default: soft bounds, scaled plan, cosine schedule over about 4,900 steps; reference: "
-                   "the authors' math exactly, 35 epochs")
+                   help="default: soft bounds, scaled plan, cosine schedule over 4,900 steps in whole epochs; "
+                   "reference: the authors' math exactly, 35 epochs")
     p.add_argument("--out", help="run folder (default runs/<model>-<variant>)")
     length = p.add_mutually_exclusive_group()
     length.add_argument("--epochs", type=_positive_int,
