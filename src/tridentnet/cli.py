@@ -167,9 +167,9 @@ def cmd_train(args: argparse.Namespace) -> None:
                          ("plan_rotation_deg", args.plan_rotate_deg)):
         if value is not None:
             augment = dataclasses.replace(augment, **{field: value})
-    epochs, steps = (args.epochs, None) if args.epochs or args.steps else recipe_length(args.recipe)
+    epochs, steps = (args.epochs, args.steps) if args.epochs or args.steps else recipe_length(args.recipe)
     config = TrainConfig(
-        epochs=epochs, steps=args.steps or steps, batch_size=args.batch_size, seed=args.seed,
+        epochs=epochs, steps=steps, batch_size=args.batch_size, seed=args.seed,
         checkpoint_every=args.checkpoint_every,
         deterministic=args.deterministic,
         num_workers=args.num_workers, accelerator=args.accelerator, devices=args.devices,

@@ -193,7 +193,7 @@ def format_checkpoints(reports: dict[str, dict[str, Any]]) -> str:
                       "spread_m": report["modes"]["final_point_spread_m"],
                       "entropy": report["modes"]["entropy_mean"]}
     first = next(iter(reports.values()))["results"]
-    for name in ("follow the plan", GROUND_TRUTH):
+    for name in (BASELINES[0], GROUND_TRUTH):  # follow the plan, and the ceiling
         rows[name] = {k: first[name][k] for k in ("ade_full", "fde", "dac_full")}
     return format_table(rows, (*CHECKPOINT_COLUMNS, "min_ade_12_ratio", "spread_m", "entropy"))
 
