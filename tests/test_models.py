@@ -137,6 +137,7 @@ def test_soft_bounds_keep_a_gradient_where_the_reference_clamps() -> None:
 
 def test_recipes_differ_only_where_documented() -> None:
     from tridentnet.models.recipes import recipe_model, recipe_part
+    from tridentnet.training.augment import AugmentConfig
     from tridentnet.training.module import OptimConfig
 
     ref, default = recipe_model("reference"), recipe_model("default")
@@ -148,6 +149,8 @@ def test_recipes_differ_only_where_documented() -> None:
     assert (recipe_part("reference", "optim", OptimConfig()).grad_clip,
             recipe_part("default", "optim", OptimConfig()).grad_clip) == (0.0, 10.0)
     assert ref.recipe == "reference" and default.recipe == "default"
+    assert (recipe_part("reference", "augment", AugmentConfig()).rotation_deg,
+            recipe_part("default", "augment", AugmentConfig()).rotation_deg) == (0.0, 3.0)
     assert count_parameters(build_model(ref)) == count_parameters(build_model(default)) == 11482193
 
 

@@ -32,9 +32,9 @@ RECIPES: dict[str, dict[str, Any]] = {
                            "posterior_ce_weight": 1.0},
                   "selection": "drivable"},
         "optim": {"schedule": "cosine", "grad_clip": 10.0},
-        # not --rotate-deg 3: it gained DAC_FULL on both acceptance sets (3 seeds each) and lost it on the
-        # README main job's data, which must beat following the plan (results/README.md)
-        "augment": {"rotation_deg": 0.0},
+        # each scene (crop, plan and trajectory together) turned by a uniform angle in +-3 degrees: DAC_FULL and
+        # displacement gained on both acceptance sets and on the README main job's data (results/README.md)
+        "augment": {"rotation_deg": 3.0},
         # the cosine schedule annealed over 4,900 steps in whole epochs (15 on the intersection set, 8 on the
         # nominal set): twice as many gain a little displacement but shrink the modes towards one (spread 1.4 ->
         # 0.5 m and 0.91 -> 0.85 DAC_FULL at 35 epochs on the intersection set; 2.4 -> 1.3 m at 15 on the nominal
