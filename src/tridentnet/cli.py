@@ -677,7 +677,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grad-clip", type=_non_negative_float, help="ablation: cut the gradients' total norm to "
                    "this before each step (default recipe: 10; reference: 0, never)")
     p.add_argument("--rotate-deg", type=_non_negative_float, help="augment: turn each scene by up to this many "
-                   "degrees (recipe's: 0, off)")
+                   "degrees (default recipe: 3; reference: 0, off)")
     p.add_argument("--plan-shift", type=_non_negative_float, help="augment: move each sample's plan alone by a "
                    "random offset of this standard deviation in metres (recipe's)")
     p.add_argument("--plan-rotate-deg", type=_non_negative_float, help="augment: turn each sample's plan alone "
