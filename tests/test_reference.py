@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace as dataclass_replace
 from pathlib import Path
 
 import numpy as np
@@ -197,3 +198,57 @@ def test_evolving_winner_takes_all_trains_the_k_nearest_modes() -> None:
     assert two["mse"][0].item() == pytest.approx(1.0 + 9.0, rel=1e-12)  # modes 1 and 3
     assert three["mse"][0].item() == pytest.approx(1.0 + 9.0 + 16.0, rel=1e-12)  # modes 1, 3 and 0
     assert two["prior_ce"][0].item() == one["prior_ce"][0].item()
+
+
+def test_closest_only_likelihood_trains_only_the_winning_mode() -> None:
+    """--ll-modes closest: the same loss value, but the mixture's gradient reaches only the nearest mode's mean,
+    and there it is the responsibility-weighted Gaussian score r * Sigma^-1 (y - mu) / H (worked by hand)."""
+    from tridentnet.models.config import LossConfig
+    from tridentnet.models.cvae import Modes
+
+    means = torch.zeros(1, 3, 1, 2, dtype=torch.float64)
+    means[0, 1, 0] = torch.tensor([4.0, 5.0])  # mode 1 nearest the truth (5, 5); modes 0 and 2 at the origin
+    means[0, 2, 0] = torch.tensor([1.0, 0.0])
+    cov = torch.eye(2, dtype=torch.float64).expand(1, 3, 1, 2, 2).clone()
+    target = torch.full((1, 1, 2), 5.0, dtype=torch.float64)
+    logits = torch.zeros(1, 3, dtype=torch.float64)
+    config = LossConfig(ll_clamp=None, mse=False)
+    results = {}
+    for modes in ("all", "closest"):
+        mu = means.clone().requires_grad_(True)
+        terms = cvae_loss_terms(Modes(mu, cov), logits, logits, target, dataclass_replace(config, ll_modes=modes))
+        terms["log_likelihood"][0].backward()
+        results[modes] = (terms["log_likelihood"][0].item(), mu.grad[0, :, 0])
+    assert results["closest"][0] == pytest.approx(results["all"][0], rel=1e-12)
+    # squared distances to the truth: 50, 1, 41; each weight 1/3, unit covariances
+    dist2 = [50.0, 1.0, 41.0]
+    r1 = math.exp(-0.5 * dist2[1]) / sum(math.exp(-0.5 * d) for d in dist2)
+    grad = results["closest"][1]
+    assert grad[1].tolist() == pytest.approx([r1 * 1.0, r1 * 0.0], rel=1e-12)  # r * (y - mu)
+    assert grad[0].abs().max().item() == 0.0 and grad[2].abs().max().item() == 0.0
+    assert results["all"][1][2].abs().max().item() > 0.0  # the paper's mixture does pull the losing modes
+
+
+def test_diversity_hinge_charges_the_crowded_pairs_of_final_points() -> None:
+    """--diversity: mean over mode pairs of max(0, margin - distance of their final points) (worked by hand)."""
+    from tridentnet.models.config import LossConfig
+    from tridentnet.models.cvae import Modes, mode_crowding
+
+    means = torch.zeros(1, 3, 2, 2, dtype=torch.float64)
+    # final points; the pairs are 0.6, 3.0 and 2.4 m apart
+    means[0, :, 1] = torch.tensor([[0.0, 0.0], [0.6, 0.0], [3.0, 0.0]], dtype=torch.float64)
+    means[0, 0, 0] = 7.0  # earlier waypoints do not count
+    means.requires_grad_(True)
+    crowd = mode_crowding(means, margin=1.0)
+    assert crowd[0].item() == pytest.approx(0.4 / 3, rel=1e-9)
+    crowd.sum().backward()
+    # only the pair (0, 1) is inside the margin: the hinge pulls mode 0 towards -x, mode 1 towards +x
+    assert means.grad[0, 0, 1].tolist() == pytest.approx([1 / 3, 0.0], abs=1e-9)
+    assert means.grad[0, 1, 1].tolist() == pytest.approx([-1 / 3, 0.0], abs=1e-9)
+    assert means.grad[0, 2].abs().max().item() == 0.0 and means.grad[0, :, 0].abs().max().item() == 0.0
+    cov = torch.eye(2, dtype=torch.float64).expand(1, 3, 2, 2, 2).clone()
+    target = torch.zeros(1, 2, 2, dtype=torch.float64)
+    logits = torch.zeros(1, 3, dtype=torch.float64)
+    base = cvae_loss_terms(Modes(means.detach(), cov), logits, logits, target, LossConfig())
+    got = cvae_loss_terms(Modes(means.detach(), cov), logits, logits, target, LossConfig(diversity_weight=2.0))
+    assert got["loss"][0].item() == pytest.approx(base["loss"][0].item() + 2.0 * 0.4 / 3, rel=1e-12)

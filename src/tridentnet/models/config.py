@@ -126,6 +126,14 @@ class LossConfig:
     # mse_mode "closest": the winner-takes-all regression and mode classifier of MultiPath-style planners; the
     # arg-max is then the prior's guess of the best mode) (0: off, the paper)
     prior_ce_weight: float = 0.0
+    # which modes the mixture log-likelihood trains: "all" (the paper: every mode, weighted per waypoint by
+    # its responsibility) or "closest" (the same value, but its gradient reaches only the Gaussians of the mode
+    # nearest the truth; the weights q still learn from all of them): losing modes are no longer pulled in
+    ll_modes: Literal["all", "closest"] = "all"
+    # weight of a hinge that pushes the modes' final points apart: per sample, the mean over mode pairs of
+    # max(0, diversity_margin - distance) in metres (0: off, the paper)
+    diversity_weight: float = 0.0
+    diversity_margin: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -141,14 +141,17 @@ def cvae_loss_terms(
     log_q = F.log_softmax(posterior_logits, -1)  # (B, K)
     log_p = F.log_softmax(prior_logits, -1)  # (B, K)
     log_w = log_q if weights == "posterior" else log_p
+    distance = (modes.means - target[:, None]).pow(2).sum(-1).mean(-1)  # (B, K)
+    closest = distance.argmin(-1)  # (B,)
     log_n = gaussian_log_prob(target[:, None], modes.means, modes.covariances)  # (B, K, H)
+    if config.ll_modes == "closest":  # same value; the losing modes' Gaussians get no gradient
+        winner = F.one_hot(closest, log_n.shape[1]).bool()[..., None]  # (B, K, 1)
+        log_n = torch.where(winner, log_n, log_n.detach())
     log_lik = torch.logsumexp(log_n + log_w[..., None], dim=1)  # (B, H)
     if config.ll_clamp is not None:
         log_lik = log_lik.clamp(max=config.ll_clamp)
     kl = (log_q.exp() * (log_q - log_p)).sum(-1)  # (B,) KL(q || p)
     elbo = log_lik.mean(-1) - config.kl_weight * kl  # (B,)
-    distance = (modes.means - target[:, None]).pow(2).sum(-1).mean(-1)  # (B, K)
-    closest = distance.argmin(-1)  # (B,)
     rows = torch.arange(target.shape[0], device=target.device)
     nearest = distance.topk(min(top_k, distance.shape[1]), dim=-1, largest=False).indices.unbind(-1) \
         if top_k > 1 else [closest]  # top_k tensors (B,), the nearest first
@@ -165,7 +168,19 @@ def cvae_loss_terms(
     if config.prior_ce_weight > 0:
         terms["prior_ce"] = F.cross_entropy(prior_logits, closest, reduction="none")  # (B,)
         terms["loss"] = terms["loss"] + config.prior_ce_weight * terms["prior_ce"]
+    if config.diversity_weight > 0:
+        terms["diversity"] = mode_crowding(modes.means, config.diversity_margin)  # (B,)
+        terms["loss"] = terms["loss"] + config.diversity_weight * terms["diversity"]
     return terms
+
+
+def mode_crowding(means: torch.Tensor, margin: float) -> torch.Tensor:
+    """How crowded the modes' final points are: means (B, K, H, 2) -> (B,), the mean over the K (K - 1) / 2
+    pairs of max(0, margin - distance between their final points), metres; 0 once every pair is margin apart."""
+    i, j = torch.triu_indices(means.shape[1], means.shape[1], 1, device=means.device)  # (P,), (P,)
+    ends = means[:, :, -1]  # (B, K, 2)
+    gap = ((ends[:, i] - ends[:, j]).pow(2).sum(-1) + 1e-12).sqrt()  # (B, P); the epsilon keeps 0 differentiable
+    return F.relu(margin - gap).mean(-1)
 
 
 def cvae_loss(
