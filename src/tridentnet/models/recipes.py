@@ -34,7 +34,7 @@ RECIPES: dict[str, dict[str, Any]] = {
         "optim": {"schedule": "cosine", "grad_clip": 10.0},
         # each scene (crop, plan and trajectory together) turned by a uniform angle in +-3 degrees: displacement
         # and DAC_FULL gained on the intersection set (3 seeds) and the README main job's data (2 seeds); on the
-        # nominal set DAC_FULL held and ADE_FULL lost 0.05 m (2 seeds; results/README.md)
+        # nominal set DAC_FULL held and ADE_FULL lost 0.09 m (3 seeds; results/README.md)
         "augment": {"rotation_deg": 3.0},
         # the cosine schedule annealed over 4,900 steps in whole epochs (15 on the intersection set, 8 on the
         # nominal set): twice as many gain a little displacement but shrink the modes towards one (spread 1.4 ->
