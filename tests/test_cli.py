@@ -249,7 +249,7 @@ def test_train_trains_the_recipes_length_unless_told(monkeypatch: pytest.MonkeyP
     assert result.returncode != 0 and len(result.stderr.strip().splitlines()) == 1 and "--steps" in result.stderr
 
 
-def test_train_switches_reach_the_loss_and_the_recipe_name(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+def test_train_ll_modes_reaches_the_loss_and_the_recipe_name(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     import tridentnet.training.train as training
 
     seen: list[object] = []
@@ -260,14 +260,11 @@ def test_train_switches_reach_the_loss_and_the_recipe_name(monkeypatch: pytest.M
         return {"best_checkpoint": "", "epochs": 0, "steps": 0}
 
     monkeypatch.setattr(training, "train", record)
-    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--ll-modes", "closest",
-                 "--diversity", "0.5", "--diversity-margin", "2"]) == 0
+    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--ll-modes", "closest"]) == 0
     assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run")]) == 0
     switched, plain = seen
-    loss = switched.loss
-    assert (loss.ll_modes, loss.diversity_weight, loss.diversity_margin) == ("closest", 0.5, 2.0)
-    assert switched.recipe == "default+ll_modes=closest+diversity=0.5+diversity_margin=2.0"
-    assert (plain.loss.ll_modes, plain.loss.diversity_weight) == ("all", 0.0)
+    assert switched.loss.ll_modes == "closest" and switched.recipe == "default+ll_modes=closest"
+    assert plain.loss.ll_modes == "all" and plain.recipe == "default"
 
 
 def test_curves_reads_a_resumed_run_and_plots_it(tmp_path: Path, trained: Path) -> None:

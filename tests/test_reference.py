@@ -228,27 +228,3 @@ def test_closest_only_likelihood_trains_only_the_winning_mode() -> None:
     assert grad[0].abs().max().item() == 0.0 and grad[2].abs().max().item() == 0.0
     assert results["all"][1][2].abs().max().item() > 0.0  # the paper's mixture does pull the losing modes
 
-
-def test_diversity_hinge_charges_the_crowded_pairs_of_final_points() -> None:
-    """--diversity: mean over mode pairs of max(0, margin - distance of their final points) (worked by hand)."""
-    from tridentnet.models.config import LossConfig
-    from tridentnet.models.cvae import Modes, mode_crowding
-
-    means = torch.zeros(1, 3, 2, 2, dtype=torch.float64)
-    # final points; the pairs are 0.6, 3.0 and 2.4 m apart
-    means[0, :, 1] = torch.tensor([[0.0, 0.0], [0.6, 0.0], [3.0, 0.0]], dtype=torch.float64)
-    means[0, 0, 0] = 7.0  # earlier waypoints do not count
-    means.requires_grad_(True)
-    crowd = mode_crowding(means, margin=1.0)
-    assert crowd[0].item() == pytest.approx(0.4 / 3, rel=1e-9)
-    crowd.sum().backward()
-    # only the pair (0, 1) is inside the margin: the hinge pulls mode 0 towards -x, mode 1 towards +x
-    assert means.grad[0, 0, 1].tolist() == pytest.approx([1 / 3, 0.0], abs=1e-9)
-    assert means.grad[0, 1, 1].tolist() == pytest.approx([-1 / 3, 0.0], abs=1e-9)
-    assert means.grad[0, 2].abs().max().item() == 0.0 and means.grad[0, :, 0].abs().max().item() == 0.0
-    cov = torch.eye(2, dtype=torch.float64).expand(1, 3, 2, 2, 2).clone()
-    target = torch.zeros(1, 2, 2, dtype=torch.float64)
-    logits = torch.zeros(1, 3, dtype=torch.float64)
-    base = cvae_loss_terms(Modes(means.detach(), cov), logits, logits, target, LossConfig())
-    got = cvae_loss_terms(Modes(means.detach(), cov), logits, logits, target, LossConfig(diversity_weight=2.0))
-    assert got["loss"][0].item() == pytest.approx(base["loss"][0].item() + 2.0 * 0.4 / 3, rel=1e-12)

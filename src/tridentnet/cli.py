@@ -138,7 +138,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         ("posterior_ce", args.posterior_ce), ("prior_ce", args.prior_ce), ("wta_top_k", args.wta_top_k),
         ("kl_weight", args.kl_weight), ("dropout", args.dropout), ("weight_decay", args.weight_decay),
         ("plan_shift", args.plan_shift), ("plan_rotate_deg", args.plan_rotate_deg), ("grad_clip", args.grad_clip),
-        ("ll_modes", args.ll_modes), ("diversity", args.diversity), ("diversity_margin", args.diversity_margin))
+        ("ll_modes", args.ll_modes))
         if value is not None]
     loss = dataclasses.replace(model.loss, ll_clamp=None if args.no_ll_clamp else model.loss.ll_clamp,
                                mse=not args.no_mse, mse_mode=args.mse_mode or model.loss.mse_mode,
@@ -151,11 +151,7 @@ def cmd_train(args: argparse.Namespace) -> None:
                                kl_weight=model.loss.kl_weight if args.kl_weight is None else args.kl_weight,
                                wta_top_k_start=model.loss.wta_top_k_start if args.wta_top_k is None
                                else args.wta_top_k,
-                               ll_modes=args.ll_modes or model.loss.ll_modes,
-                               diversity_weight=model.loss.diversity_weight if args.diversity is None
-                               else args.diversity,
-                               diversity_margin=model.loss.diversity_margin if args.diversity_margin is None
-                               else args.diversity_margin)
+                               ll_modes=args.ll_modes or model.loss.ll_modes)
     cvae = dataclasses.replace(model.cvae, bounds=args.bounds or model.cvae.bounds)
     semantic, raster = model.semantic, model.raster
     if args.dropout is not None:
@@ -692,10 +688,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ablation: the mode the MSE term trains (default: the recipe's)")
     p.add_argument("--ll-modes", choices=("all", "closest"), help="ablation: the modes the mixture "
                    "log-likelihood trains: all (the paper) or only the one closest to the truth (recipe's)")
-    p.add_argument("--diversity", type=_non_negative_float, help="ablation: weight of a hinge pushing the "
-                   "modes' final points --diversity-margin metres apart (recipe's: 0)")
-    p.add_argument("--diversity-margin", type=_positive_float, help="metres between modes' final points below "
-                   "which --diversity charges (recipe's: 1)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("aggregate", help="mean and spread over runs (seeds) of evaluation reports")

@@ -128,12 +128,9 @@ class LossConfig:
     prior_ce_weight: float = 0.0
     # which modes the mixture log-likelihood trains: "all" (the paper: every mode, weighted per waypoint by
     # its responsibility) or "closest" (the same value, but its gradient reaches only the Gaussians of the mode
-    # nearest the truth; the weights q still learn from all of them): losing modes are no longer pulled in
+    # nearest the truth; the weights q still learn from all of them): losing modes are no longer pulled in, which
+    # keeps the modes apart under long training (results/README.md, "What closes the modes")
     ll_modes: Literal["all", "closest"] = "all"
-    # weight of a hinge that pushes the modes' final points apart: per sample, the mean over mode pairs of
-    # max(0, diversity_margin - distance) in metres (0: off, the paper)
-    diversity_weight: float = 0.0
-    diversity_margin: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -168,19 +168,7 @@ def cvae_loss_terms(
     if config.prior_ce_weight > 0:
         terms["prior_ce"] = F.cross_entropy(prior_logits, closest, reduction="none")  # (B,)
         terms["loss"] = terms["loss"] + config.prior_ce_weight * terms["prior_ce"]
-    if config.diversity_weight > 0:
-        terms["diversity"] = mode_crowding(modes.means, config.diversity_margin)  # (B,)
-        terms["loss"] = terms["loss"] + config.diversity_weight * terms["diversity"]
     return terms
-
-
-def mode_crowding(means: torch.Tensor, margin: float) -> torch.Tensor:
-    """How crowded the modes' final points are: means (B, K, H, 2) -> (B,), the mean over the K (K - 1) / 2
-    pairs of max(0, margin - distance between their final points), metres; 0 once every pair is margin apart."""
-    i, j = torch.triu_indices(means.shape[1], means.shape[1], 1, device=means.device)  # (P,), (P,)
-    ends = means[:, :, -1]  # (B, K, 2)
-    gap = ((ends[:, i] - ends[:, j]).pow(2).sum(-1) + 1e-12).sqrt()  # (B, P); the epsilon keeps 0 differentiable
-    return F.relu(margin - gap).mean(-1)
 
 
 def cvae_loss(
