@@ -207,7 +207,7 @@ def test_closest_only_likelihood_trains_only_the_winning_mode() -> None:
     from tridentnet.models.cvae import Modes
 
     means = torch.zeros(1, 3, 1, 2, dtype=torch.float64)
-    means[0, 1, 0] = torch.tensor([4.0, 5.0])  # mode 1 nearest the truth (5, 5); modes 0 and 2 at the origin
+    means[0, 1, 0] = torch.tensor([4.0, 5.0])  # mode 1 nearest the truth (5, 5); mode 0 at the origin
     means[0, 2, 0] = torch.tensor([1.0, 0.0])
     cov = torch.eye(2, dtype=torch.float64).expand(1, 3, 1, 2, 2).clone()
     target = torch.full((1, 1, 2), 5.0, dtype=torch.float64)
