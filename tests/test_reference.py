@@ -227,4 +227,8 @@ def test_closest_only_likelihood_trains_only_the_winning_mode() -> None:
     assert grad[1].tolist() == pytest.approx([r1 * 1.0, r1 * 0.0], rel=1e-12)  # r * (y - mu)
     assert grad[0].abs().max().item() == 0.0 and grad[2].abs().max().item() == 0.0
     assert results["all"][1][2].abs().max().item() > 0.0  # the paper's mixture does pull the losing modes
+    # the training schedule's per-step override (--ll-closest-from) is the same cut on an "all" config
+    mu = means.clone().requires_grad_(True)
+    cvae_loss_terms(Modes(mu, cov), logits, logits, target, config, ll_modes="closest")["log_likelihood"][0].backward()
+    assert torch.equal(mu.grad[0, :, 0], grad)
 

@@ -159,6 +159,27 @@ def test_evolving_winner_takes_all_schedule() -> None:
     assert got == [12, 7, 4, 3, 2, 1, 1, 1, 1, 1]
 
 
+def test_likelihood_cut_schedule() -> None:
+    """--ll-closest-from 0.4 over 10 epochs: the mixture trains every mode in epochs 0-3 and only the closest
+    from epoch 4 on; --ll-modes closest alone cuts from the start; the recipe's config never cuts."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from tridentnet.training.module import TrajectoryModule
+
+    config = recipe_model("default")
+    later = dataclasses.replace(config, loss=dataclasses.replace(config.loss, ll_modes="closest", ll_closest_from=0.4))
+    always = dataclasses.replace(config, loss=dataclasses.replace(config.loss, ll_modes="closest"))
+    modules = [TrajectoryModule.create(c) for c in (later, always, config)]
+    assert [m.ll_modes() for m in modules] == ["closest", "closest", "all"]  # no trainer: the config's
+    got: list[list[str]] = [[], [], []]
+    for epoch in range(10):
+        for m, seen in zip(modules, got):
+            m._trainer = SimpleNamespace(max_epochs=10, current_epoch=epoch)
+            seen.append(m.ll_modes())
+    assert got == [["all"] * 4 + ["closest"] * 6, ["closest"] * 10, ["all"] * 10]
+
+
 def test_grad_clip_cuts_the_norm_the_optimizer_sees(fixture_dataset: Path, shared_cache: Path, tmp_path: Path,
                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     """--grad-clip C: inside every Adam step the gradients' total norm is at most C (measured there, after

@@ -131,6 +131,9 @@ class LossConfig:
     # nearest the truth; the weights q still learn from all of them): losing modes are no longer pulled in, which
     # keeps the modes apart under long training (results/README.md, "What closes the modes")
     ll_modes: Literal["all", "closest"] = "all"
+    # with ll_modes "closest": the fraction of the run's epochs that still train every mode ("all"), before the
+    # cut (the pull fits the modes to the data fast early on, and closes them only later) (0: cut from the start)
+    ll_closest_from: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -129,10 +129,12 @@ def cvae_loss_terms(
     config: LossConfig,
     weights: str = "posterior",
     top_k: int = 1,
+    ll_modes: str | None = None,
 ) -> dict[str, torch.Tensor]:
     """Paper Eq. 1 per sample; target (B, H, 2). Returns loss, log_likelihood, kl, mse, each (B,).
 
     ``top_k`` (mse_mode "closest" only): the MSE is summed over the ``top_k`` modes nearest the truth.
+    ``ll_modes``: overrides ``config.ll_modes`` for this step (the training schedule's; None: the config's).
 
     ``weights="posterior"`` (training): the mixture is weighted by q(z|m,y), and with mse_mode "posterior" the
     MSE is taken on q's arg-max mode. ``"prior"`` (the reference's evaluation loss): both use p(z|m) instead;
@@ -144,7 +146,7 @@ def cvae_loss_terms(
     distance = (modes.means - target[:, None]).pow(2).sum(-1).mean(-1)  # (B, K)
     closest = distance.argmin(-1)  # (B,)
     log_n = gaussian_log_prob(target[:, None], modes.means, modes.covariances)  # (B, K, H)
-    if config.ll_modes == "closest":  # same value; the losing modes' Gaussians get no gradient
+    if (ll_modes or config.ll_modes) == "closest":  # same value; the losing modes' Gaussians get no gradient
         winner = F.one_hot(closest, log_n.shape[1]).bool()[..., None]  # (B, K, 1)
         log_n = torch.where(winner, log_n, log_n.detach())
     log_lik = torch.logsumexp(log_n + log_w[..., None], dim=1)  # (B, H)
@@ -178,7 +180,8 @@ def cvae_loss(
     target: torch.Tensor,
     config: LossConfig,
     top_k: int = 1,
+    ll_modes: str | None = None,
 ) -> dict[str, torch.Tensor]:
     """Paper Eq. 1 averaged over the batch: loss and its terms, all scalars."""
-    terms = cvae_loss_terms(modes, posterior_logits, prior_logits, target, config, top_k=top_k)
+    terms = cvae_loss_terms(modes, posterior_logits, prior_logits, target, config, top_k=top_k, ll_modes=ll_modes)
     return {name: value.mean() for name, value in terms.items()}

@@ -57,7 +57,7 @@ class TrajectoryModule(L.LightningModule):
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         batch = augment_batch(batch, self.augment_config, raster_resolution=self.model_config.raster_resolution)
-        out = self.net(batch, top_k=self.wta_top_k())
+        out = self.net(batch, top_k=self.wta_top_k(), ll_modes=self.ll_modes())
         if not torch.isfinite(out["loss"]):  # stop before the optimizer step writes NaN into the weights
             raise TridentError(f"training stopped: non-finite loss {out['loss'].item()} at step {self.global_step} "
                                f"(epoch {self.current_epoch}); check the data for NaN or infinite values")
@@ -91,6 +91,16 @@ class TrajectoryModule(L.LightningModule):
             return 1
         progress = min(1.0, self.current_epoch / (loss.wta_anneal * epochs))
         return max(1, round(loss.wta_top_k_start ** (1.0 - progress)))
+
+    def ll_modes(self) -> str:
+        """Which modes the mixture likelihood trains this epoch: with ll_modes "closest", every mode ("all")
+        for the first ll_closest_from fraction of the run, the nearest only after it (the config's without a
+        trainer or a schedule)."""
+        loss = self.model_config.loss
+        epochs = self.trainer.max_epochs if self._trainer is not None else None
+        if loss.ll_modes != "closest" or loss.ll_closest_from <= 0 or not epochs or epochs < 0:
+            return loss.ll_modes
+        return "all" if self.current_epoch < loss.ll_closest_from * epochs else "closest"
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         out = self.net(batch)
