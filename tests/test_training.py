@@ -174,7 +174,7 @@ def test_likelihood_cut_schedule() -> None:
     assert [m.ll_modes() for m in modules] == ["closest", "closest", "all"]  # no trainer: the config's
     got: list[list[str]] = [[], [], []]
     for epoch in range(10):
-        for m, seen in zip(modules, got):
+        for m, seen in zip(modules, got, strict=True):
             m._trainer = SimpleNamespace(max_epochs=10, current_epoch=epoch)
             seen.append(m.ll_modes())
     assert got == [["all"] * 4 + ["closest"] * 6, ["closest"] * 10, ["all"] * 10]

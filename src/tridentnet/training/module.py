@@ -82,12 +82,16 @@ class TrajectoryModule(L.LightningModule):
         self.clip_gradients(optimizer, gradient_clip_val=gradient_clip_val,
                             gradient_clip_algorithm=gradient_clip_algorithm)
 
+    def _run_epochs(self) -> int | None:
+        """The run's length in epochs, which the loss schedules are fractions of (None without a trainer)."""
+        epochs = self.trainer.max_epochs if self._trainer is not None else None
+        return epochs if epochs is not None and epochs > 0 else None
+
     def wta_top_k(self) -> int:
         """How many nearest modes the winner-takes-all MSE trains this epoch: wta_top_k_start at the first,
         falling geometrically to 1 at the wta_anneal fraction of the run (1 without a trainer or a schedule)."""
-        loss = self.model_config.loss
-        epochs = self.trainer.max_epochs if self._trainer is not None else None
-        if loss.wta_top_k_start <= 1 or not epochs or epochs < 0 or loss.wta_anneal <= 0:
+        loss, epochs = self.model_config.loss, self._run_epochs()
+        if loss.wta_top_k_start <= 1 or not epochs or loss.wta_anneal <= 0:
             return 1
         progress = min(1.0, self.current_epoch / (loss.wta_anneal * epochs))
         return max(1, round(loss.wta_top_k_start ** (1.0 - progress)))
@@ -96,9 +100,8 @@ class TrajectoryModule(L.LightningModule):
         """Which modes the mixture likelihood trains this epoch: with ll_modes "closest", every mode ("all")
         for the first ll_closest_from fraction of the run, the nearest only after it (the config's without a
         trainer or a schedule)."""
-        loss = self.model_config.loss
-        epochs = self.trainer.max_epochs if self._trainer is not None else None
-        if loss.ll_modes != "closest" or loss.ll_closest_from <= 0 or not epochs or epochs < 0:
+        loss, epochs = self.model_config.loss, self._run_epochs()
+        if loss.ll_modes != "closest" or loss.ll_closest_from <= 0 or not epochs:
             return loss.ll_modes
         return "all" if self.current_epoch < loss.ll_closest_from * epochs else "closest"
 
