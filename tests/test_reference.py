@@ -229,6 +229,15 @@ def test_closest_only_likelihood_trains_only_the_winning_mode() -> None:
     assert results["all"][1][2].abs().max().item() > 0.0  # the paper's mixture does pull the losing modes
     # the training schedule's per-step override (--ll-closest-from) is the same cut on an "all" config
     mu = means.clone().requires_grad_(True)
-    cvae_loss_terms(Modes(mu, cov), logits, logits, target, config, ll_modes="closest")["log_likelihood"][0].backward()
+    cvae_loss_terms(Modes(mu, cov), logits, logits, target, config, ll_pull=0.0)["log_likelihood"][0].backward()
     assert torch.equal(mu.grad[0, :, 0], grad)
+    # halfway through a --ll-closest-ramp fade: the winner's full score, each loser's r_k * (y - mu_k) halved
+    mu = means.clone().requires_grad_(True)
+    half = cvae_loss_terms(Modes(mu, cov), logits, logits, target, config, ll_pull=0.5)
+    half["log_likelihood"][0].backward()
+    assert half["log_likelihood"][0].item() == pytest.approx(results["all"][0], rel=1e-12)
+    r = [math.exp(-0.5 * d) / sum(math.exp(-0.5 * e) for e in dist2) for d in dist2]
+    assert mu.grad[0, 1, 0].tolist() == pytest.approx(grad[1].tolist(), rel=1e-12)
+    assert mu.grad[0, 0, 0].tolist() == pytest.approx([0.5 * r[0] * 5.0, 0.5 * r[0] * 5.0], rel=1e-12)
+    assert mu.grad[0, 2, 0].tolist() == pytest.approx([0.5 * r[2] * 4.0, 0.5 * r[2] * 5.0], rel=1e-12)
 

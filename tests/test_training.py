@@ -160,24 +160,29 @@ def test_evolving_winner_takes_all_schedule() -> None:
 
 
 def test_likelihood_cut_schedule() -> None:
-    """--ll-closest-from 0.4 over 10 epochs: the mixture trains every mode in epochs 0-3 and only the closest
-    from epoch 4 on; --ll-modes closest alone cuts from the start; the recipe's config never cuts."""
+    """The losing modes' share of the likelihood's gradient per epoch, over 10 epochs: --ll-closest-from 0.4
+    gives 1 in epochs 0-3 and 0 from epoch 4 on; with --ll-closest-ramp 0.4 from 0.2 it is 1 up to epoch 2,
+    then falls by 1/4 per epoch to 0 at epoch 6; --ll-modes closest alone is 0 throughout; the recipe's 1."""
     import dataclasses
     from types import SimpleNamespace
 
     from tridentnet.training.module import TrajectoryModule
 
     config = recipe_model("default")
-    later = dataclasses.replace(config, loss=dataclasses.replace(config.loss, ll_modes="closest", ll_closest_from=0.4))
-    always = dataclasses.replace(config, loss=dataclasses.replace(config.loss, ll_modes="closest"))
-    modules = [TrajectoryModule.create(c) for c in (later, always, config)]
-    assert [m.ll_modes() for m in modules] == ["closest", "closest", "all"]  # no trainer: the config's
-    got: list[list[str]] = [[], [], []]
+
+    def variant(**loss: object) -> TrajectoryModule:
+        return TrajectoryModule.create(dataclasses.replace(config, loss=dataclasses.replace(config.loss, **loss)))
+
+    modules = [variant(ll_modes="closest", ll_closest_from=0.4), variant(ll_modes="closest"),
+               TrajectoryModule.create(config), variant(ll_modes="closest", ll_closest_from=0.2, ll_closest_ramp=0.4)]
+    assert [m.ll_pull() for m in modules] == [0.0, 0.0, 1.0, 0.0]  # no trainer: the config's
+    got: list[list[float]] = [[] for _ in modules]
     for epoch in range(10):
         for m, seen in zip(modules, got, strict=True):
             m._trainer = SimpleNamespace(max_epochs=10, current_epoch=epoch)
-            seen.append(m.ll_modes())
-    assert got == [["all"] * 4 + ["closest"] * 6, ["closest"] * 10, ["all"] * 10]
+            seen.append(m.ll_pull())
+    assert got[:3] == [[1.0] * 4 + [0.0] * 6, [0.0] * 10, [1.0] * 10]
+    assert got[3] == pytest.approx([1.0, 1.0, 1.0, 0.75, 0.5, 0.25, 0.0, 0.0, 0.0, 0.0], abs=1e-12)
 
 
 def test_grad_clip_cuts_the_norm_the_optimizer_sees(fixture_dataset: Path, shared_cache: Path, tmp_path: Path,

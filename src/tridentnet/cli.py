@@ -121,9 +121,10 @@ def cmd_dataset_fixture(args: argparse.Namespace) -> None:
 def cmd_train(args: argparse.Namespace) -> None:
     import dataclasses
 
-    if args.ll_modes == "all" and args.ll_closest_from is not None:
-        raise TridentError("--ll-closest-from cuts the likelihood to the closest mode later in training; "
-                           "it cannot go with --ll-modes all")
+    later = args.ll_closest_from is not None or args.ll_closest_ramp is not None  # the cut, later or gradual
+    if args.ll_modes == "all" and later:
+        raise TridentError("--ll-closest-from and --ll-closest-ramp cut the likelihood to the closest mode later "
+                           "in training; they cannot go with --ll-modes all")
     from tridentnet.models import ModelConfig
     from tridentnet.models.recipes import recipe_length, recipe_model, recipe_part
     from tridentnet.training.augment import AugmentConfig
@@ -141,7 +142,8 @@ def cmd_train(args: argparse.Namespace) -> None:
         ("posterior_ce", args.posterior_ce), ("prior_ce", args.prior_ce), ("wta_top_k", args.wta_top_k),
         ("kl_weight", args.kl_weight), ("dropout", args.dropout), ("weight_decay", args.weight_decay),
         ("plan_shift", args.plan_shift), ("plan_rotate_deg", args.plan_rotate_deg), ("grad_clip", args.grad_clip),
-        ("ll_modes", args.ll_modes), ("ll_closest_from", args.ll_closest_from))
+        ("ll_modes", args.ll_modes), ("ll_closest_from", args.ll_closest_from),
+        ("ll_closest_ramp", args.ll_closest_ramp))
         if value is not None]
     loss = dataclasses.replace(model.loss, ll_clamp=None if args.no_ll_clamp else model.loss.ll_clamp,
                                mse=not args.no_mse, mse_mode=args.mse_mode or model.loss.mse_mode,
@@ -154,10 +156,11 @@ def cmd_train(args: argparse.Namespace) -> None:
                                kl_weight=model.loss.kl_weight if args.kl_weight is None else args.kl_weight,
                                wta_top_k_start=model.loss.wta_top_k_start if args.wta_top_k is None
                                else args.wta_top_k,
-                               ll_modes=args.ll_modes or ("closest" if args.ll_closest_from is not None
-                                                          else model.loss.ll_modes),
+                               ll_modes=args.ll_modes or ("closest" if later else model.loss.ll_modes),
                                ll_closest_from=model.loss.ll_closest_from if args.ll_closest_from is None
-                               else args.ll_closest_from)
+                               else args.ll_closest_from,
+                               ll_closest_ramp=model.loss.ll_closest_ramp if args.ll_closest_ramp is None
+                               else args.ll_closest_ramp)
     cvae = dataclasses.replace(model.cvae, bounds=args.bounds or model.cvae.bounds)
     semantic, raster = model.semantic, model.raster
     if args.dropout is not None:
@@ -696,6 +699,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "log-likelihood trains: all (the paper) or only the one closest to the truth (recipe's)")
     p.add_argument("--ll-closest-from", type=_probability, metavar="FRACTION", help="ablation: --ll-modes closest "
                    "only after this fraction of the epochs, all modes before it (implies --ll-modes closest)")
+    p.add_argument("--ll-closest-ramp", type=_probability, metavar="FRACTION", help="ablation: the losing modes' "
+                   "share of the likelihood's gradient fades linearly to 0 over this fraction of the epochs, from "
+                   "--ll-closest-from on, instead of the cut in one step (implies --ll-modes closest)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("aggregate", help="mean and spread over runs (seeds) of evaluation reports")

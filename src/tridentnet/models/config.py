@@ -134,6 +134,9 @@ class LossConfig:
     # with ll_modes "closest": the fraction of the run's epochs that still train every mode ("all"), before the
     # cut (the pull fits the modes to the data fast early on, and closes them only later) (0: cut from the start)
     ll_closest_from: float = 0.0
+    # with ll_modes "closest": the fraction of the run over which the losing modes' share of the likelihood's
+    # gradient fades linearly from 1 (at ll_closest_from) to 0, instead of the cut in one step (0: the step)
+    ll_closest_ramp: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -129,12 +129,14 @@ def cvae_loss_terms(
     config: LossConfig,
     weights: str = "posterior",
     top_k: int = 1,
-    ll_modes: str | None = None,
+    ll_pull: float | None = None,
 ) -> dict[str, torch.Tensor]:
     """Paper Eq. 1 per sample; target (B, H, 2). Returns loss, log_likelihood, kl, mse, each (B,).
 
     ``top_k`` (mse_mode "closest" only): the MSE is summed over the ``top_k`` modes nearest the truth.
-    ``ll_modes``: overrides ``config.ll_modes`` for this step (the training schedule's; None: the config's).
+    ``ll_pull``: the share of the mixture likelihood's gradient that reaches the modes other than the closest
+    (1: every mode, ll_modes "all"; 0: the closest only, ll_modes "closest"); the training schedule's value for
+    this step (None: the config's ll_modes). The loss's value does not depend on it.
 
     ``weights="posterior"`` (training): the mixture is weighted by q(z|m,y), and with mse_mode "posterior" the
     MSE is taken on q's arg-max mode. ``"prior"`` (the reference's evaluation loss): both use p(z|m) instead;
@@ -146,9 +148,11 @@ def cvae_loss_terms(
     distance = (modes.means - target[:, None]).pow(2).sum(-1).mean(-1)  # (B, K)
     closest = distance.argmin(-1)  # (B,)
     log_n = gaussian_log_prob(target[:, None], modes.means, modes.covariances)  # (B, K, H)
-    if (ll_modes or config.ll_modes) == "closest":  # same value; the losing modes' Gaussians get no gradient
+    pull = (0.0 if config.ll_modes == "closest" else 1.0) if ll_pull is None else ll_pull
+    if pull < 1.0:  # same value; the losing modes' Gaussians get that share of the gradient
         winner = F.one_hot(closest, log_n.shape[1]).bool()[..., None]  # (B, K, 1)
-        log_n = torch.where(winner, log_n, log_n.detach())
+        losing = log_n.detach() if pull <= 0.0 else pull * log_n + (1.0 - pull) * log_n.detach()
+        log_n = torch.where(winner, log_n, losing)
     log_lik = torch.logsumexp(log_n + log_w[..., None], dim=1)  # (B, H)
     if config.ll_clamp is not None:
         log_lik = log_lik.clamp(max=config.ll_clamp)
@@ -180,8 +184,8 @@ def cvae_loss(
     target: torch.Tensor,
     config: LossConfig,
     top_k: int = 1,
-    ll_modes: str | None = None,
+    ll_pull: float | None = None,
 ) -> dict[str, torch.Tensor]:
     """Paper Eq. 1 averaged over the batch: loss and its terms, all scalars."""
-    terms = cvae_loss_terms(modes, posterior_logits, prior_logits, target, config, top_k=top_k, ll_modes=ll_modes)
+    terms = cvae_loss_terms(modes, posterior_logits, prior_logits, target, config, top_k=top_k, ll_pull=ll_pull)
     return {name: value.mean() for name, value in terms.items()}

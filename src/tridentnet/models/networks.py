@@ -120,21 +120,21 @@ class TrajectoryGenerator(nn.Module):
         return modes if self.sign > 0 else Modes(-modes.means, modes.covariances)
 
     def forward(self, batch: dict[str, torch.Tensor], top_k: int = 1,
-                ll_modes: str | None = None) -> dict[str, torch.Tensor]:
+                ll_pull: float | None = None) -> dict[str, torch.Tensor]:
         """Training forward: loss and its terms; needs batch['target'] (B, H, 2). ``top_k``: how many of the
-        modes nearest the truth the winner-takes-all MSE trains; ``ll_modes``: which modes the likelihood trains
-        this step (None: the config's) (``cvae_loss_terms``)."""
+        modes nearest the truth the winner-takes-all MSE trains; ``ll_pull``: the share of the likelihood's
+        gradient the modes other than the closest get this step (None: the config's) (``cvae_loss_terms``)."""
         h_m = self.context(batch)
         with _float32(h_m):
-            return self._loss(h_m, batch, top_k, ll_modes)
+            return self._loss(h_m, batch, top_k, ll_pull)
 
     def _loss(self, h_m: torch.Tensor, batch: dict[str, torch.Tensor], top_k: int = 1,
-              ll_modes: str | None = None) -> dict[str, torch.Tensor]:
+              ll_pull: float | None = None) -> dict[str, torch.Tensor]:
         modes = self.decode(h_m)
         # the posterior reads the target in the network's frame; the loss terms do not depend on the frame
         posterior = self.cvae.posterior_logits(h_m, self.sign * batch["target"])
         terms = cvae_loss(modes, posterior, self.cvae.prior_logits(h_m), batch["target"], self.config.loss,
-                           top_k, ll_modes)
+                           top_k, ll_pull)
         weight = self.config.loss.offroad_weight
         if weight > 0:
             field = offroad_field(batch["semantic"], self.config.resolution,

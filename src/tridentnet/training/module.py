@@ -57,7 +57,7 @@ class TrajectoryModule(L.LightningModule):
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         batch = augment_batch(batch, self.augment_config, raster_resolution=self.model_config.raster_resolution)
-        out = self.net(batch, top_k=self.wta_top_k(), ll_modes=self.ll_modes())
+        out = self.net(batch, top_k=self.wta_top_k(), ll_pull=self.ll_pull())
         if not torch.isfinite(out["loss"]):  # stop before the optimizer step writes NaN into the weights
             raise TridentError(f"training stopped: non-finite loss {out['loss'].item()} at step {self.global_step} "
                                f"(epoch {self.current_epoch}); check the data for NaN or infinite values")
@@ -96,14 +96,22 @@ class TrajectoryModule(L.LightningModule):
         progress = min(1.0, self.current_epoch / (loss.wta_anneal * epochs))
         return max(1, round(loss.wta_top_k_start ** (1.0 - progress)))
 
-    def ll_modes(self) -> str:
-        """Which modes the mixture likelihood trains this epoch: with ll_modes "closest", every mode ("all")
-        for the first ll_closest_from fraction of the run, the nearest only after it (the config's without a
-        trainer or a schedule)."""
+    def ll_pull(self) -> float:
+        """The share of the mixture likelihood's gradient that reaches the modes other than the closest this
+        epoch: with ll_modes "closest", 1 for the first ll_closest_from fraction of the run, then falling
+        linearly to 0 over the next ll_closest_ramp fraction (in one step without a ramp), 0 after it; without a
+        trainer or a schedule the config's (1 for ll_modes "all", 0 for "closest")."""
         loss, epochs = self.model_config.loss, self._run_epochs()
-        if loss.ll_modes != "closest" or loss.ll_closest_from <= 0 or not epochs:
-            return loss.ll_modes
-        return "all" if self.current_epoch < loss.ll_closest_from * epochs else "closest"
+        if loss.ll_modes != "closest":
+            return 1.0
+        if (loss.ll_closest_from <= 0 and loss.ll_closest_ramp <= 0) or not epochs:
+            return 0.0
+        start = loss.ll_closest_from * epochs  # the epoch the fade (or the cut) starts at
+        if self.current_epoch < start:
+            return 1.0
+        if loss.ll_closest_ramp <= 0:
+            return 0.0
+        return max(0.0, 1.0 - (self.current_epoch - start) / (loss.ll_closest_ramp * epochs))
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         out = self.net(batch)
