@@ -132,7 +132,8 @@ class LossConfig:
     # keeps the modes apart under long training (results/README.md, "What closes the modes")
     ll_modes: Literal["all", "closest"] = "all"
     # with ll_modes "closest": the fraction of the run's epochs that still train every mode ("all"), before the
-    # cut (the pull fits the modes to the data fast early on, and closes them only later) (0: cut from the start)
+    # cut or the fade (the pull fits the modes to the data fast early on, and closes them only later) (0: from the
+    # start)
     ll_closest_from: float = 0.0
     # with ll_modes "closest": the fraction of the run over which the losing modes' share of the likelihood's
     # gradient fades linearly from 1 (at ll_closest_from) to 0, instead of the cut in one step (0: the step)

@@ -104,7 +104,7 @@ class TrajectoryModule(L.LightningModule):
         loss, epochs = self.model_config.loss, self._run_epochs()
         if loss.ll_modes != "closest":
             return 1.0
-        if (loss.ll_closest_from <= 0 and loss.ll_closest_ramp <= 0) or not epochs:
+        if not epochs:
             return 0.0
         start = loss.ll_closest_from * epochs  # the epoch the fade (or the cut) starts at
         if self.current_epoch < start:
