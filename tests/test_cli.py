@@ -265,7 +265,8 @@ def test_train_ll_modes_reaches_the_loss_and_the_recipe_name(monkeypatch: pytest
     assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--ll-closest-from", "0.4"]) == 0
     assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--ll-closest-from", "0.3",
                  "--ll-closest-ramp", "0.4"]) == 0
-    switched, plain, later, fading = seen
+    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--ll-pull-floor", "0.5"]) == 0
+    switched, plain, later, fading, weaker = seen
     assert switched.loss.ll_modes == "closest" and switched.recipe == "default+ll_modes=closest"
     assert plain.loss.ll_modes == "all" and plain.loss.ll_closest_from == 0 and plain.recipe == "default"
     assert later.loss.ll_modes == "closest" and later.loss.ll_closest_from == 0.4
@@ -273,11 +274,15 @@ def test_train_ll_modes_reaches_the_loss_and_the_recipe_name(monkeypatch: pytest
     assert fading.loss.ll_modes == "closest"
     assert (fading.loss.ll_closest_from, fading.loss.ll_closest_ramp) == (0.3, 0.4)
     assert fading.recipe == "default+ll_closest_from=0.3+ll_closest_ramp=0.4" and later.loss.ll_closest_ramp == 0
+    assert (weaker.loss.ll_modes, weaker.loss.ll_closest_from, weaker.loss.ll_pull_floor) == ("closest", 0, 0.5)
+    assert weaker.recipe == "default+ll_pull_floor=0.5" and fading.loss.ll_pull_floor == 0
     result = run_cli("train", "--data", str(tmp_path), "--ll-modes", "all", "--ll-closest-from", "0.4")
     assert result.returncode != 0 and len(result.stderr.strip().splitlines()) == 1
     result = run_cli("train", "--data", str(tmp_path), "--ll-modes", "all", "--ll-closest-ramp", "0.4")
     assert result.returncode != 0 and len(result.stderr.strip().splitlines()) == 1
     assert "--ll-closest-from" in result.stderr
+    result = run_cli("train", "--data", str(tmp_path), "--ll-modes", "all", "--ll-pull-floor", "0.5")
+    assert result.returncode != 0 and len(result.stderr.strip().splitlines()) == 1
 
 
 def test_curves_reads_a_resumed_run_and_plots_it(tmp_path: Path, trained: Path) -> None:

@@ -240,4 +240,10 @@ def test_closest_only_likelihood_trains_only_the_winning_mode() -> None:
     assert mu.grad[0, 1, 0].tolist() == pytest.approx(grad[1].tolist(), rel=1e-12)
     assert mu.grad[0, 0, 0].tolist() == pytest.approx([0.5 * r[0] * 5.0, 0.5 * r[0] * 5.0], rel=1e-12)
     assert mu.grad[0, 2, 0].tolist() == pytest.approx([0.5 * r[2] * 4.0, 0.5 * r[2] * 5.0], rel=1e-12)
+    # --ll-pull-floor 0.5 alone: the same half share at every step, from the config without a schedule
+    mu_floor = means.clone().requires_grad_(True)
+    floor = cvae_loss_terms(Modes(mu_floor, cov), logits, logits, target,
+                            dataclass_replace(config, ll_modes="closest", ll_pull_floor=0.5))
+    floor["log_likelihood"][0].backward()
+    assert torch.equal(mu_floor.grad, mu.grad)
 

@@ -121,10 +121,10 @@ def cmd_dataset_fixture(args: argparse.Namespace) -> None:
 def cmd_train(args: argparse.Namespace) -> None:
     import dataclasses
 
-    later = args.ll_closest_from is not None or args.ll_closest_ramp is not None  # the cut, later or gradual
-    if args.ll_modes == "all" and later:
-        raise TridentError("--ll-closest-from and --ll-closest-ramp cut the likelihood to the closest mode later "
-                           "in training; they cannot go with --ll-modes all")
+    later = any(v is not None for v in (args.ll_closest_from, args.ll_closest_ramp, args.ll_pull_floor))
+    if args.ll_modes == "all" and later:  # the cut: later, gradual or partial
+        raise TridentError("--ll-closest-from, --ll-closest-ramp and --ll-pull-floor cut the likelihood's pull on "
+                           "the losing modes; they cannot go with --ll-modes all")
     from tridentnet.models import ModelConfig
     from tridentnet.models.recipes import recipe_length, recipe_model, recipe_part
     from tridentnet.training.augment import AugmentConfig
@@ -143,7 +143,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         ("kl_weight", args.kl_weight), ("dropout", args.dropout), ("weight_decay", args.weight_decay),
         ("plan_shift", args.plan_shift), ("plan_rotate_deg", args.plan_rotate_deg), ("grad_clip", args.grad_clip),
         ("ll_modes", args.ll_modes), ("ll_closest_from", args.ll_closest_from),
-        ("ll_closest_ramp", args.ll_closest_ramp))
+        ("ll_closest_ramp", args.ll_closest_ramp), ("ll_pull_floor", args.ll_pull_floor))
         if value is not None]
     loss = dataclasses.replace(model.loss, ll_clamp=None if args.no_ll_clamp else model.loss.ll_clamp,
                                mse=not args.no_mse, mse_mode=args.mse_mode or model.loss.mse_mode,
@@ -160,7 +160,9 @@ def cmd_train(args: argparse.Namespace) -> None:
                                ll_closest_from=model.loss.ll_closest_from if args.ll_closest_from is None
                                else args.ll_closest_from,
                                ll_closest_ramp=model.loss.ll_closest_ramp if args.ll_closest_ramp is None
-                               else args.ll_closest_ramp)
+                               else args.ll_closest_ramp,
+                               ll_pull_floor=model.loss.ll_pull_floor if args.ll_pull_floor is None
+                               else args.ll_pull_floor)
     cvae = dataclasses.replace(model.cvae, bounds=args.bounds or model.cvae.bounds)
     semantic, raster = model.semantic, model.raster
     if args.dropout is not None:
@@ -702,6 +704,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ll-closest-ramp", type=_probability, metavar="FRACTION", help="ablation: the losing modes' "
                    "share of the likelihood's gradient fades linearly to 0 over this fraction of the epochs, from "
                    "--ll-closest-from on, instead of the cut in one step (implies --ll-modes closest)")
+    p.add_argument("--ll-pull-floor", type=_probability, metavar="FRACTION", help="ablation: the losing modes "
+                   "keep this share of the likelihood's gradient after the cut (from the start without "
+                   "--ll-closest-from: a weaker pull all along) (implies --ll-modes closest)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("aggregate", help="mean and spread over runs (seeds) of evaluation reports")

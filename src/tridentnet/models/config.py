@@ -136,8 +136,12 @@ class LossConfig:
     # start)
     ll_closest_from: float = 0.0
     # with ll_modes "closest": the fraction of the run over which the losing modes' share of the likelihood's
-    # gradient fades linearly from 1 (at ll_closest_from) to 0, instead of the cut in one step (0: the step)
+    # gradient fades linearly from 1 (at ll_closest_from) to ll_pull_floor, instead of the cut in one step (0: the
+    # step)
     ll_closest_ramp: float = 0.0
+    # with ll_modes "closest": the share of the likelihood's gradient the losing modes keep after the cut or the
+    # fade, to the end of the run (0: none; with ll_closest_from 0, a weaker pull all along)
+    ll_pull_floor: float = 0.0
 
 
 @dataclass(frozen=True)

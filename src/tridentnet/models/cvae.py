@@ -135,8 +135,8 @@ def cvae_loss_terms(
 
     ``top_k`` (mse_mode "closest" only): the MSE is summed over the ``top_k`` modes nearest the truth.
     ``ll_pull``: the share of the mixture likelihood's gradient that reaches the modes other than the closest
-    (1: every mode, ll_modes "all"; 0: the closest only, ll_modes "closest"); the training schedule's value for
-    this step (None: the config's ll_modes). The loss's value does not depend on it.
+    (1: every mode, ll_modes "all"; 0: the closest only); the training schedule's value for this step (None: 1
+    for ll_modes "all", the config's ll_pull_floor for "closest"). The loss's value does not depend on it.
 
     ``weights="posterior"`` (training): the mixture is weighted by q(z|m,y), and with mse_mode "posterior" the
     MSE is taken on q's arg-max mode. ``"prior"`` (the reference's evaluation loss): both use p(z|m) instead;
@@ -148,7 +148,7 @@ def cvae_loss_terms(
     distance = (modes.means - target[:, None]).pow(2).sum(-1).mean(-1)  # (B, K)
     closest = distance.argmin(-1)  # (B,)
     log_n = gaussian_log_prob(target[:, None], modes.means, modes.covariances)  # (B, K, H)
-    pull = (0.0 if config.ll_modes == "closest" else 1.0) if ll_pull is None else ll_pull
+    pull = (config.ll_pull_floor if config.ll_modes == "closest" else 1.0) if ll_pull is None else ll_pull
     if pull < 1.0:  # same value; the losing modes' Gaussians get that share of the gradient
         winner = F.one_hot(closest, log_n.shape[1]).bool()[..., None]  # (B, K, 1)
         losing = log_n.detach() if pull <= 0.0 else pull * log_n + (1.0 - pull) * log_n.detach()

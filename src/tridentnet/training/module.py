@@ -99,19 +99,21 @@ class TrajectoryModule(L.LightningModule):
     def ll_pull(self) -> float:
         """The share of the mixture likelihood's gradient that reaches the modes other than the closest this
         epoch: with ll_modes "closest", 1 for the first ll_closest_from fraction of the run, then falling
-        linearly to 0 over the next ll_closest_ramp fraction (in one step without a ramp), 0 after it; without a
-        trainer or a schedule the config's (1 for ll_modes "all", 0 for "closest")."""
+        linearly to ll_pull_floor over the next ll_closest_ramp fraction (in one step without a ramp), the floor
+        after it; without a trainer or a schedule the config's (1 for ll_modes "all", the floor for "closest")."""
         loss, epochs = self.model_config.loss, self._run_epochs()
         if loss.ll_modes != "closest":
             return 1.0
+        floor = loss.ll_pull_floor
         if not epochs:
-            return 0.0
+            return floor
         start = loss.ll_closest_from * epochs  # the epoch the fade (or the cut) starts at
         if self.current_epoch < start:
             return 1.0
         if loss.ll_closest_ramp <= 0:
-            return 0.0
-        return max(0.0, 1.0 - (self.current_epoch - start) / (loss.ll_closest_ramp * epochs))
+            return floor
+        left = max(0.0, 1.0 - (self.current_epoch - start) / (loss.ll_closest_ramp * epochs))  # 1 → 0
+        return floor + (1.0 - floor) * left
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         out = self.net(batch)
