@@ -266,16 +266,22 @@ def test_train_ll_modes_reaches_the_loss_and_the_recipe_name(monkeypatch: pytest
     assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--ll-closest-from", "0.3",
                  "--ll-closest-ramp", "0.4"]) == 0
     assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--ll-pull-floor", "0.5"]) == 0
-    switched, plain, later, fading, weaker = seen
+    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--ll-modes", "all"]) == 0
+    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--recipe", "reference"]) == 0
+    switched, plain, later, fading, weaker, paper, reference = seen
     assert switched.loss.ll_modes == "closest" and switched.recipe == "default+ll_modes=closest"
-    assert plain.loss.ll_modes == "all" and plain.loss.ll_closest_from == 0 and plain.recipe == "default"
+    # the default recipe: the closest mode, the others keeping 0.9 of the pull from the first step; the paper's
+    # likelihood (every mode, the whole pull) with --ll-modes all, and in the reference recipe
+    assert (plain.loss.ll_modes, plain.loss.ll_closest_from, plain.loss.ll_pull_floor) == ("closest", 0, 0.9)
+    assert plain.recipe == "default" and paper.loss.ll_modes == "all" and paper.recipe == "default+ll_modes=all"
+    assert reference.loss.ll_modes == "all" and reference.recipe == "reference"
     assert later.loss.ll_modes == "closest" and later.loss.ll_closest_from == 0.4
     assert later.recipe == "default+ll_closest_from=0.4"
     assert fading.loss.ll_modes == "closest"
     assert (fading.loss.ll_closest_from, fading.loss.ll_closest_ramp) == (0.3, 0.4)
     assert fading.recipe == "default+ll_closest_from=0.3+ll_closest_ramp=0.4" and later.loss.ll_closest_ramp == 0
     assert (weaker.loss.ll_modes, weaker.loss.ll_closest_from, weaker.loss.ll_pull_floor) == ("closest", 0, 0.5)
-    assert weaker.recipe == "default+ll_pull_floor=0.5" and fading.loss.ll_pull_floor == 0
+    assert weaker.recipe == "default+ll_pull_floor=0.5" and fading.loss.ll_pull_floor == 0.9
     result = run_cli("train", "--data", str(tmp_path), "--ll-modes", "all", "--ll-closest-from", "0.4")
     assert result.returncode != 0 and len(result.stderr.strip().splitlines()) == 1
     result = run_cli("train", "--data", str(tmp_path), "--ll-modes", "all", "--ll-closest-ramp", "0.4")

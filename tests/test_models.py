@@ -146,6 +146,7 @@ def test_recipes_differ_only_where_documented() -> None:
     assert (ref.loss.mse_mode, ref.loss.prior_ce_weight, ref.selection) == ("posterior", 0.0, "prior")
     assert (default.loss.mse_mode, default.loss.prior_ce_weight, default.selection) == ("closest", 1.0, "drivable")
     assert (ref.loss.posterior_ce_weight, default.loss.posterior_ce_weight) == (0.0, 1.0)
+    assert (ref.loss.ll_modes, default.loss.ll_modes, default.loss.ll_pull_floor) == ("all", "closest", 0.9)
     assert (recipe_part("reference", "optim", OptimConfig()).grad_clip,
             recipe_part("default", "optim", OptimConfig()).grad_clip) == (0.0, 10.0)
     assert ref.recipe == "reference" and default.recipe == "default"

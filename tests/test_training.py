@@ -163,7 +163,8 @@ def test_likelihood_cut_schedule() -> None:
     """The losing modes' share of the likelihood's gradient per epoch, over 10 epochs: --ll-closest-from 0.4
     gives 1 in epochs 0-3 and 0 from epoch 4 on; with --ll-closest-ramp 0.4 from 0.2 it is 1 up to epoch 2,
     then falls by 1/4 per epoch to 0 at epoch 6, and with --ll-pull-floor 0.5 as well by 1/8 to 0.5; the floor
-    alone is 0.5 throughout; --ll-modes closest alone is 0 throughout; the recipe's 1."""
+    alone is 0.5 throughout; --ll-modes closest with a floor of 0 is 0 throughout; the default recipe's 0.9
+    throughout; --ll-modes all (the paper) 1 throughout."""
     import dataclasses
     from types import SimpleNamespace
 
@@ -174,11 +175,12 @@ def test_likelihood_cut_schedule() -> None:
     def variant(**loss: object) -> TrajectoryModule:
         return TrajectoryModule.create(dataclasses.replace(config, loss=dataclasses.replace(config.loss, **loss)))
 
-    modules = [variant(ll_modes="closest", ll_closest_from=0.4), variant(ll_modes="closest"),
-               TrajectoryModule.create(config), variant(ll_modes="closest", ll_closest_from=0.2, ll_closest_ramp=0.4),
+    modules = [variant(ll_modes="closest", ll_closest_from=0.4, ll_pull_floor=0.0),
+               variant(ll_modes="closest", ll_pull_floor=0.0), variant(ll_modes="all"),
+               variant(ll_modes="closest", ll_closest_from=0.2, ll_closest_ramp=0.4, ll_pull_floor=0.0),
                variant(ll_modes="closest", ll_closest_from=0.2, ll_closest_ramp=0.4, ll_pull_floor=0.5),
-               variant(ll_modes="closest", ll_pull_floor=0.5)]
-    assert [m.ll_pull() for m in modules] == [0.0, 0.0, 1.0, 0.0, 0.5, 0.5]  # no trainer: the config's
+               variant(ll_modes="closest", ll_pull_floor=0.5), TrajectoryModule.create(config)]
+    assert [m.ll_pull() for m in modules] == [0.0, 0.0, 1.0, 0.0, 0.5, 0.5, 0.9]  # no trainer: the config's
     got: list[list[float]] = [[] for _ in modules]
     for epoch in range(10):
         for m, seen in zip(modules, got, strict=True):
@@ -187,7 +189,7 @@ def test_likelihood_cut_schedule() -> None:
     assert got[:3] == [[1.0] * 4 + [0.0] * 6, [0.0] * 10, [1.0] * 10]
     assert got[3] == pytest.approx([1.0, 1.0, 1.0, 0.75, 0.5, 0.25, 0.0, 0.0, 0.0, 0.0], abs=1e-12)
     assert got[4] == pytest.approx([1.0, 1.0, 1.0, 0.875, 0.75, 0.625, 0.5, 0.5, 0.5, 0.5], abs=1e-12)
-    assert got[5] == [0.5] * 10
+    assert got[5] == [0.5] * 10 and got[6] == [0.9] * 10
 
 
 def test_grad_clip_cuts_the_norm_the_optimizer_sees(fixture_dataset: Path, shared_cache: Path, tmp_path: Path,

@@ -698,15 +698,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mse-mode", choices=("posterior", "closest", "both"),
                    help="ablation: the mode the MSE term trains (default: the recipe's)")
     p.add_argument("--ll-modes", choices=("all", "closest"), help="ablation: the modes the mixture "
-                   "log-likelihood trains: all (the paper) or only the one closest to the truth (recipe's)")
+                   "log-likelihood trains: all (the paper) or only the one closest to the truth, the others keeping "
+                   "--ll-pull-floor of its gradient (default recipe: closest, floor 0.9; reference: all)")
     p.add_argument("--ll-closest-from", type=_probability, metavar="FRACTION", help="ablation: --ll-modes closest "
                    "only after this fraction of the epochs, all modes before it (implies --ll-modes closest)")
     p.add_argument("--ll-closest-ramp", type=_probability, metavar="FRACTION", help="ablation: the losing modes' "
-                   "share of the likelihood's gradient fades linearly to 0 over this fraction of the epochs, from "
-                   "--ll-closest-from on, instead of the cut in one step (implies --ll-modes closest)")
+                   "share of the likelihood's gradient fades linearly to --ll-pull-floor over this fraction of the "
+                   "epochs, from --ll-closest-from on, instead of the cut in one step (implies --ll-modes closest)")
     p.add_argument("--ll-pull-floor", type=_probability, metavar="FRACTION", help="ablation: the losing modes "
                    "keep this share of the likelihood's gradient after the cut (from the start without "
-                   "--ll-closest-from: a weaker pull all along) (implies --ll-modes closest)")
+                   "--ll-closest-from: a weaker pull all along) (implies --ll-modes closest; default recipe: 0.9)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("aggregate", help="mean and spread over runs (seeds) of evaluation reports")

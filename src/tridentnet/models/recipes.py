@@ -27,9 +27,11 @@ RECIPES: dict[str, dict[str, Any]] = {
         # modes, one of them drivable more often, which the drivable selection then drives; the gradients' norm
         # cut to 10 (grad_clip) stops the divergences and gives the displacement and DAC gains; the posterior taught
         # the same nearest mode (posterior_ce_weight 1) keeps more modes alive at equal accuracy (results/README.md)
+        # the losing modes keep nine tenths of the mixture likelihood's gradient (ll_pull_floor 0.9): the pull
+        # that closes the modes is a little weaker, and every one of the six acceptance runs passes every check
         "model": {"graph": {"position_scale": 10.0}, "cvae": {"bounds": "soft"},
                   "loss": {"mse_reduction": "mean", "kl_weight": 1.0, "mse_mode": "closest", "prior_ce_weight": 1.0,
-                           "posterior_ce_weight": 1.0},
+                           "posterior_ce_weight": 1.0, "ll_modes": "closest", "ll_pull_floor": 0.9},
                   "selection": "drivable"},
         "optim": {"schedule": "cosine", "grad_clip": 10.0},
         # each scene (crop, plan and trajectory together) turned by a uniform angle in +-3 degrees: displacement
