@@ -100,8 +100,8 @@ def test_decompression_bomb_is_refused(fixture_dataset: Path, tmp_path: Path, mo
 
 @pytest.mark.parametrize("conventions, expected", [
     ({"resolution": 0}, "metres per pixel > 0"),
-    ({"resolution": "0.2"}, "expected a number"),
-    ({"heading_offset_deg": float("nan")}, "expected a number"),
+    ({"resolution": "0.2"}, "expected a finite number"),
+    ({"heading_offset_deg": float("nan")}, "expected a finite number"),
     ({"crop_size": 300}, "conventions say 300x300"),
     ({"node_frame": "sideways"}, "node_frame"),
 ])

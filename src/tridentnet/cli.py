@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import NoReturn
 
 from tridentnet import TridentError
+from tridentnet.files import check_output, clear_folder, folder_lock, is_empty_folder, shown, write_atomic, write_json
 
 
 class _Parser(argparse.ArgumentParser):
@@ -53,6 +54,16 @@ def _probability(text: str) -> float:
     return value
 
 
+MAX_SEED = 2**32 - 1  # NumPy's and torch's seeds alike
+
+
+def _seed(text: str) -> int:
+    value = int(text)
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"expected a seed in 0..{MAX_SEED}, got {text}")
+    return value
+
+
 def _batches(text: str) -> int | float:
     """Lightning's limit: a whole number is a count of batches ("1", "2"), a decimal a fraction ("0.5", "1.0")."""
     if text.strip().lstrip("+").isdigit():
@@ -69,23 +80,20 @@ def _batches(text: str) -> int | float:
 PRECISIONS = ("64-true", "32-true", "16-mixed", "bf16-mixed", "16-true", "bf16-true", "64", "32", "16", "bf16")
 
 
-def _new_file(path: Path, what: str, overwrite: bool = True) -> None:
-    """A file we are about to write: its folder must exist, and it must not be a folder itself (nor exist at
-    all, unless ``overwrite``)."""
-    if path.is_dir():
-        raise TridentError(f"{path}: is a folder; {what} needs a file name")
-    if not path.parent.is_dir():
-        raise TridentError(f"{path.parent}: no such folder for {what}")
-    if not overwrite and path.exists():
-        raise TridentError(f"{path}: exists; choose a new file (nothing was overwritten)")
+def _new_file(path: Path, what: str, force: bool = False) -> None:
+    """A file we are about to write (tridentnet.files.check_output): its folder exists, it is no folder, link or
+    device, and it does not exist unless ``--force``. Checked before any work starts."""
+    check_output(path, what, force)
 
 
 def _new_folder(path: Path) -> None:
-    """A dataset folder we are about to fill: not a file, and empty if it exists."""
+    """A dataset folder we are about to fill: not a file, and empty if it exists (a lock beside it aside)."""
+    if path.is_symlink() and not path.exists():
+        return  # a link to a folder not made yet (data/x -> /scratch/x): the writer follows it
     if path.exists() and not path.is_dir():
-        raise TridentError(f"{path}: is a file; choose a folder")
-    if path.is_dir() and any(path.iterdir()):
-        raise TridentError(f"{path}: exists and is not empty; choose a new folder")
+        raise TridentError(f"{shown(path)}: is a file; choose a folder")
+    if path.is_dir() and not is_empty_folder(path):
+        raise TridentError(f"{shown(path)}: exists and is not empty; choose a new folder")
 
 
 def cmd_params(args: argparse.Namespace) -> None:
@@ -114,7 +122,9 @@ def cmd_dataset_fixture(args: argparse.Namespace) -> None:
     _new_folder(out)
     config = FixtureConfig(splits={"train": args.train_segments, "test": args.test_segments}, seed=args.seed,
                            wander=args.wander)
-    frames = write_fixture(out, config)
+    with folder_lock(out, "dataset fixture"):
+        _new_folder(out)  # again, under the lock: another writer may have begun
+        frames = write_fixture(out, config)
     print(f"wrote {out}: " + ", ".join(f"{split} {n} frames" for split, n in frames.items()))
 
 
@@ -169,7 +179,8 @@ def cmd_train(args: argparse.Namespace) -> None:
         cvae = dataclasses.replace(cvae, dropout=args.dropout)
         semantic = dataclasses.replace(semantic, dropout=args.dropout)
         raster = dataclasses.replace(raster, dropout=args.dropout)
-    graph = dataclasses.replace(model.graph, position_scale=args.position_scale or model.graph.position_scale)
+    graph = dataclasses.replace(model.graph, position_scale=model.graph.position_scale if args.position_scale is None
+                                else args.position_scale)
     recipe = "+".join([args.recipe, *changed])
     model = dataclasses.replace(model, loss=loss, cvae=cvae, graph=graph, semantic=semantic, raster=raster,
                                 recipe=recipe)
@@ -190,6 +201,9 @@ def cmd_train(args: argparse.Namespace) -> None:
         limit_train_batches=args.limit_train_batches, limit_val_batches=args.limit_val_batches,
     )
     default_out = f"runs/{args.model}-{args.variant}" if args.model == "tridentnet_v2" else f"runs/{args.model}"
+    if args.resume and not args.out:  # a resumed run goes on in its own folder
+        resume = Path(args.resume)
+        default_out = str(resume.parent.parent if resume.parent.name == "checkpoints" else resume.parent)
     out = Path(args.out or default_out)
     summary = train(Path(args.data), out, model, optim, config,
                     cache_dir=Path(args.cache_dir) if args.cache_dir else None,
@@ -205,7 +219,7 @@ def _report_name(checkpoint: Path) -> str:
     return f"{folder.resolve().name}-{checkpoint.stem}"
 
 
-def _report_files(checkpoints: list[Path], folder: Path) -> list[Path]:
+def _report_files(checkpoints: list[Path], folder: Path, force: bool = False) -> list[Path]:
     """One new report file per checkpoint in ``folder``; refused before any work if two would share a name or one
     exists already."""
     if folder.exists() and not folder.is_dir():
@@ -214,22 +228,24 @@ def _report_files(checkpoints: list[Path], folder: Path) -> list[Path]:
     for file in files:
         if files.count(file) > 1:
             raise TridentError(f"{file}: two checkpoints would write this report; score them in two commands")
-        if file.exists():
-            raise TridentError(f"{file}: exists; choose a new --json-dir (nothing was overwritten)")
+        if file.exists() and not force:
+            raise TridentError(f"{file}: exists; choose a new --json-dir, or --force (nothing was overwritten)")
+        if folder.is_dir():
+            check_output(file, "--json-dir", force)
     return files
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
     import torch
 
-    from tridentnet.training.evaluate import evaluate, format_checkpoints, format_report, write_json
+    from tridentnet.training.evaluate import evaluate, format_checkpoints, format_report
 
     checkpoints = [Path(c) for c in args.checkpoint]
     if args.json and len(checkpoints) > 1:
         raise TridentError("--json: one checkpoint only; --json-dir DIR writes one report per checkpoint")
     if args.json:
-        _new_file(Path(args.json), "--json")
-    files = _report_files(checkpoints, Path(args.json_dir)) if args.json_dir else []
+        _new_file(Path(args.json), "--json", args.force)
+    files = _report_files(checkpoints, Path(args.json_dir), args.force) if args.json_dir else []
     for checkpoint in checkpoints:
         if not checkpoint.is_file():
             raise TridentError(f"{checkpoint}: no such checkpoint")
@@ -237,6 +253,8 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
         raise TridentError(f"--device {args.device}: this torch build sees no CUDA device (try --device cpu)")
     if args.device.startswith("mps") and not torch.backends.mps.is_available():
         raise TridentError(f"--device {args.device}: no Apple MPS device here (try --device cpu)")
+    if args.json_dir:
+        Path(args.json_dir).mkdir(parents=True, exist_ok=True)
     reports = {}
     for i, checkpoint in enumerate(checkpoints):
         report = evaluate(checkpoint, Path(args.data), split=args.split, batch_size=args.batch_size,
@@ -246,7 +264,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
         if len(checkpoints) == 1:
             print(format_report(report))
         for path in ([Path(args.json)] if args.json else []) + files[i : i + 1]:
-            write_json(path, report)
+            write_json(path, report, force=args.force, allow_nan=True)
             print(f"wrote {path}")
     if len(checkpoints) > 1:
         print(f"{args.split} split of {args.data}; min_ade_12_ratio: minADE_12 / ADE_FULL, spread_m: how far apart the "
@@ -255,20 +273,29 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 
 
 def cmd_aggregate(args: argparse.Namespace) -> None:
-    from tridentnet.training.evaluate import PAPER_COLUMNS, aggregate, format_aggregate, write_json
+    from tridentnet.files import loads_json, read_bytes
+    from tridentnet.training.evaluate import PAPER_COLUMNS, aggregate, format_aggregate
 
-    reports = []
+    if args.json:
+        _new_file(Path(args.json), "--json", args.force)
+    reports, seen = [], {}
     for path in map(Path, args.reports):
+        data = read_bytes(path, "evaluation report")
+        if data in seen:  # the same run twice would count as two seeds
+            raise TridentError(f"{shown(path)}: the same report as {shown(seen[data])}; give each run once")
+        seen[data] = path
         try:
-            reports.append(json.loads(path.read_text()))
-        except (OSError, ValueError) as err:
-            raise TridentError(f"{path}: not a readable evaluation report ({err})") from err
-        if not isinstance(reports[-1], dict) or "results" not in reports[-1]:
-            raise TridentError(f"{path}: not an evaluation report (no 'results')")
+            reports.append(loads_json(data, shown(path)))
+        except TridentError as err:
+            raise TridentError(f"{shown(path)}: not a readable evaluation report ({err})") from err
+        if not isinstance(reports[-1], dict) or not isinstance(reports[-1].get("results"), dict) \
+                or not reports[-1]["results"]:
+            raise TridentError(f"{shown(path)}: not an evaluation report (no 'results')")
     summary = aggregate(reports)
     print(format_aggregate(summary, (*PAPER_COLUMNS, "min_ade_12", "wrong_side")))
     if args.json:
-        write_json(Path(args.json), {"reports": args.reports, "aggregate": summary})
+        write_json(Path(args.json), {"reports": args.reports, "aggregate": summary}, force=args.force,
+                   allow_nan=True)
         print(f"wrote {args.json}")
 
 
@@ -282,9 +309,9 @@ def cmd_curves(args: argparse.Namespace) -> None:
     print(format_plateaus(runs, window=args.window))
     if args.out:
         out = Path(args.out)
-        _new_file(out, "the plot")
+        _new_file(out, "the plot", args.force)
         metrics = tuple(args.metrics.split(",")) if args.metrics else DEFAULT_METRICS
-        drawn = plot_curves(runs, out, metrics)
+        drawn = plot_curves(runs, out, metrics, force=args.force)
         print(f"wrote {out} ({', '.join(drawn)})")
 
 
@@ -298,6 +325,12 @@ def cmd_show(args: argparse.Namespace) -> None:
     from tridentnet.training.module import load_checkpoint, loader_for
     from tridentnet.viz import render_sample
 
+    out = Path(args.out)
+    if out.suffix.lower() != ".png":
+        raise TridentError(f"{shown(out)}: show writes a PNG; name the file .png")
+    if not out.parent.exists():
+        out.parent.mkdir(parents=True)
+    _new_file(out, "--out", args.force)
     module = load_checkpoint(args.checkpoint) if args.checkpoint else None
     if module is not None and args.selection:
         module.net.config = dataclasses.replace(module.net.config, selection=args.selection)
@@ -317,11 +350,7 @@ def cmd_show(args: argparse.Namespace) -> None:
     image = render_sample(batch["semantic"][0].numpy(), cache.resolution, batch["plan_xy"][0].numpy(),
                           batch["plan_flags"][0].numpy(), batch["target"][0].numpy(), means, probabilities,
                           chosen=chosen)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp.png")
-    image.save(tmp)
-    tmp.replace(out)
+    write_atomic(out, lambda tmp: image.save(tmp, format="PNG"), force=args.force, what="--out")
     print(f"wrote {out}")
 
 
@@ -333,10 +362,12 @@ def cmd_map_semantic(args: argparse.Namespace) -> None:
     from tridentnet.world.render import build_world
 
     out = Path(args.out)
-    _new_file(out, "--out")
     geotiff = out.suffix.lower() in GEOTIFF_SUFFIXES
     if not geotiff and out.suffix.lower() != ".png":
         raise TridentError(f"{out}: write a .tif (GeoTIFF) or a .png (with its .pgw world file)")
+    _new_file(out, "--out", args.force)
+    if not geotiff:
+        _new_file(out.with_suffix(".pgw"), "--out's world file", args.force)
     road_map = read_map(resolve_map(args.map))
     if args.data:
         from tridentnet.data.meta import DatasetMeta
@@ -346,17 +377,13 @@ def cmd_map_semantic(args: argparse.Namespace) -> None:
     else:
         world = build_world(road_map, WorldConfig(seed=args.seed))
     raster = SemanticRaster(world.raster, world.origin, world.config.resolution)
-    part = out.with_name(out.name + ".part" + out.suffix)  # renamed into place once complete
-    try:
-        if geotiff:
-            raster.write_geotiff(part, road_map.frame, notice=ODBL_NOTICE)
-        else:
-            raster.write(part)
-            part.with_suffix(".pgw").replace(out.with_suffix(".pgw"))
-        part.replace(out)
-    finally:
-        part.unlink(missing_ok=True)
-        part.with_suffix(".pgw").unlink(missing_ok=True)
+    if geotiff:
+        write_atomic(out, lambda tmp: raster.write_geotiff(tmp, road_map.frame, notice=ODBL_NOTICE),
+                     force=args.force, what="--out")
+    else:  # the world file first: a PNG is never there without the file that places it
+        write_atomic(out.with_suffix(".pgw"), lambda tmp: tmp.write_text(raster.world_file()), force=args.force,
+                     what="--out's world file")
+        write_atomic(out, raster.write_png, force=args.force, what="--out")
     h, w = world.raster.shape
     print(f"{out}: {w} x {h} px at {world.config.resolution} m/px, "
           f"{'GeoTIFF in the map frame (' + road_map.frame.proj4 + ')' if geotiff else 'PNG + .pgw (map frame)'}\n"
@@ -429,14 +456,16 @@ def cmd_generate(args: argparse.Namespace) -> None:
     from tridentnet.maps import resolve_map
 
     out = Path(args.out)
-    if (out / INCOMPLETE_MARK).is_file():  # our own killed run: start it again (same command, same bytes)
-        import shutil
-
-        print(f"{out}: an unfinished generation (killed?); starting it again", file=sys.stderr)
-        shutil.rmtree(out)
-    _new_folder(out)
+    if out.exists() and not out.is_dir():
+        raise TridentError(f"{shown(out)}: is a file; choose a folder")
     config = preset_config(args.preset, args.samples, args.seed, args.sample_every, args.warps, args.train_samples)
-    meta = generate(resolve_map(args.map), Path(args.out), config, workers=args.workers)
+    map_path = resolve_map(args.map)
+    with folder_lock(out, "generate"):  # a second generate into the same folder stops here, naming the first
+        if (out / INCOMPLETE_MARK).is_file():  # our own killed run: start it again (same command, same bytes)
+            print(f"{shown(out)}: an unfinished generation (killed?); starting it again", file=sys.stderr)
+            clear_folder(out)
+        _new_folder(out)
+        meta = generate(map_path, out, config, workers=args.workers)
     counts = ", ".join(f"{split} {c['samples']} samples in {c['drives']} drives" for split, c in meta["counts"].items())
     print(f"wrote {args.out}: {counts}")
 
@@ -445,8 +474,8 @@ def cmd_town(args: argparse.Namespace) -> None:
     from tridentnet.osm.town import TownConfig, write_town
 
     out = Path(args.out)
-    _new_file(out, "town --out", overwrite=False)
-    summary = write_town(out, TownConfig(blocks_x=args.blocks, blocks_y=args.blocks, seed=args.seed))
+    _new_file(out, "town --out", args.force)
+    summary = write_town(out, TownConfig(blocks_x=args.blocks, blocks_y=args.blocks, seed=args.seed), force=args.force)
     print(f"wrote {out}: " + ", ".join(f"{v} {k}" for k, v in summary.items()))
 
 
@@ -455,6 +484,8 @@ def cmd_predict(args: argparse.Namespace) -> None:
 
     import tridentnet
 
+    if args.json:
+        _new_file(Path(args.json), "--json", args.force)
     model = tridentnet.load(args.checkpoint)
     try:
         sample = tridentnet.read_sample(args.sample)
@@ -467,9 +498,7 @@ def cmd_predict(args: argparse.Namespace) -> None:
               "probabilities": np.round(pred.probabilities, 5).tolist(),
               "trajectory": np.round(pred.trajectory, 3).tolist(), "modes": np.round(pred.modes, 3).tolist()}
     if args.json:
-        out = Path(args.json)
-        _new_file(out, "--json")
-        out.write_text(json.dumps(result, indent=1))
+        write_json(Path(args.json), result, force=args.force)
     print(f"{model.config.name} ({model.config.recipe}) on {args.sample}: mode {pred.best} "
           f"(p = {pred.probabilities[pred.best]:.3f}, selection {model.config.selection}), ego frame x forward, "
           "y left, metres")
@@ -482,9 +511,9 @@ def cmd_import_weights(args: argparse.Namespace) -> None:
     from tridentnet.models.reference import import_reference
 
     out = Path(args.out)
-    _new_file(out, "--out", overwrite=False)
+    _new_file(out, "--out", args.force)
     model = import_reference(args.weights)
-    save_model(model, out)
+    save_model(model, out, force=args.force)
     print(f"{args.weights}: the authors' {model.config.name} imported into {out} (recipe reference, "
           "their frame and PIL resize kept in its config; inputs and outputs in our ego frame)")
 
@@ -496,10 +525,10 @@ def cmd_export(args: argparse.Namespace) -> None:
     from tridentnet.training.module import load_checkpoint
 
     out = Path(args.out)
-    _new_file(out, "--out")
+    _new_file(out, "--out", args.force)
     logging.getLogger("torch.onnx").setLevel(logging.ERROR)
     net = load_checkpoint(args.checkpoint).net
-    export(net, out, args.format)
+    export(net, out, args.format, force=args.force)
     print(f"{out}: {net.config.name} as {args.format} (inputs semantic (B, S, S) uint8, plan (B, N, 3) float32; "
           "outputs modes, covariances, probabilities, trajectory in the ego frame)")
 
@@ -515,7 +544,7 @@ def cmd_replay(args: argparse.Namespace) -> None:
 
     for flag in ("out", "json"):
         if getattr(args, flag):
-            _new_file(Path(getattr(args, flag)), f"--{flag}")
+            _new_file(Path(getattr(args, flag)), f"--{flag}", args.force)
     if bool(args.data) == bool(args.start):
         raise TridentError("replay: give --data DIR --segment SPLIT/NAME (a recorded drive) or --from A --to B "
                            "(a new drive)")
@@ -523,7 +552,7 @@ def cmd_replay(args: argparse.Namespace) -> None:
         raise TridentError("replay: --data needs --segment, and --from needs --to")
     model = tridentnet.load(args.checkpoint, backend=args.backend, precision=args.precision)
     road_map = read_map(resolve_map(args.map))
-    semantic = read_semantic_map(args.semantic, road_map.frame) if args.semantic else None
+    semantic = read_semantic_map(args.semantic, road_map.frame, bounds=road_map.bounds()) if args.semantic else None
     if args.data:
         result = replay(model, road_map, Path(args.data), args.segment, realtime=args.realtime,
                         cache_dir=Path(args.cache_dir) if args.cache_dir else None, semantic=semantic)
@@ -541,12 +570,12 @@ def cmd_replay(args: argparse.Namespace) -> None:
         print(f"  online on its {scores['samples']} samples: ADE {scores['ade_full']:.3f} m, "
               f"FDE {scores['fde']:.3f} m, DAC {scores['dac_full']:.3f}{equal}")
     if args.out:
-        frame_strip(result, model.config.resolution, Path(args.out))
+        frame_strip(result, model.config.resolution, Path(args.out), force=args.force)
         print(f"  frames: {args.out}")
     if args.json:
         report = {"segment": result["segment"], "frames": len(ms), "latency_ms": {"p50": p50, "p99": p99, "max": worst},
                   "scores": scores}
-        Path(args.json).write_text(json.dumps(report, indent=2))
+        write_json(Path(args.json), report, force=args.force)
 
 
 def torch_threads() -> int:
@@ -559,7 +588,7 @@ def cmd_bench(args: argparse.Namespace) -> None:
     from tridentnet.runtime.bench import format_bench, run_bench
 
     if args.json:
-        _new_file(Path(args.json), "--json")
+        _new_file(Path(args.json), "--json", args.force)
     if args.device.startswith("cuda"):
         import torch
 
@@ -568,7 +597,7 @@ def cmd_bench(args: argparse.Namespace) -> None:
     result = run_bench(quick=args.quick, device=args.device, threads=args.threads)
     print(format_bench(result))
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=2))
+        write_json(Path(args.json), result, force=args.force)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -590,8 +619,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--train-segments", type=_positive_int, default=9)
     p.add_argument("--test-segments", type=_positive_int, default=6)
-    p.add_argument("--wander", type=float, default=0.3, help="lateral wander amplitude, metres")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--wander", type=_non_negative_float, default=0.3, help="lateral wander amplitude, metres")
+    p.add_argument("--seed", type=_seed, default=0)
     p.set_defaults(func=cmd_dataset_fixture)
 
     p = sub.add_parser("map", help="inspect OSM maps")
@@ -603,8 +632,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = msub.add_parser("semantic", help="the generated world's semantic map as a GeoTIFF or a PNG + world file")
     p.add_argument("map", help="an .osm/.osm.bz2/.osm.pbf file, or 'helsinki' (embedded)")
     p.add_argument("--out", required=True, help="FILE.tif (GeoTIFF, class ids + colour map) or FILE.png (+ .pgw)")
-    p.add_argument("--seed", type=int, default=0, help="the world's seed (the generator's default world config)")
+    p.add_argument("--seed", type=_seed, default=0, help="the world's seed (the generator's default world config)")
     p.add_argument("--data", help="or: the world of this generated dataset (its recorded world config)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.set_defaults(func=cmd_map_semantic)
 
     p = sub.add_parser("route", help="shortest drivable route between two points (lat,lon or node id)")
@@ -618,8 +648,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--map", default="helsinki", help="an OSM file, or 'helsinki' (embedded)")
     p.add_argument("--out", required=True)
     p.add_argument("--preset", default="nominal", choices=("nominal", "intersection"))
-    p.add_argument("--samples", type=int, help="total samples (train + test in the preset's ratio)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--samples", type=_positive_int, help="total samples (train + test in the preset's ratio)")
+    p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--sample-every", type=_positive_int, default=1,
                    help="every n-th 10 Hz frame is a sample (fewer near copies); the rest only carry poses")
     p.add_argument("--train-samples", type=_positive_int,
@@ -633,7 +663,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("town", help="write a generated town as OSM XML (stop signs, signals, crossings)")
     p.add_argument("--out", required=True)
     p.add_argument("--blocks", type=_town_blocks, default=6, help=f"blocks a side (1-{MAX_TOWN_BLOCKS})")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.set_defaults(func=cmd_town)
 
     p = sub.add_parser("train", help="train TridentNetV2 or the TridentNet baseline")
@@ -652,7 +683,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(the default recipe's length: 4900, cosine-annealed)")
     p.add_argument("--batch-size", type=_positive_int, default=32)
     p.add_argument("--lr", type=_positive_float, default=9e-4)
-    p.add_argument("--seed", type=int, default=0, help="fixes initialisation, shuffling and augmentation")
+    p.add_argument("--seed", type=_seed, default=0, help="fixes initialisation, shuffling and augmentation")
     p.add_argument("--deterministic", action="store_true",
                    help="deterministic kernels only (GPUs; CPU training is deterministic already)")
     p.add_argument("--checkpoint-every", type=_positive_int, default=5, help="epochs between checkpoints")
@@ -670,17 +701,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-mse", action="store_true", help="ablation: drop the MSE term of the loss")
     p.add_argument("--no-ll-clamp", action="store_true", help="ablation: do not clamp the log-likelihood")
     p.add_argument("--bounds", choices=("hard", "soft"), help="ablation: clamps or soft bounds (default: the recipe's)")
-    p.add_argument("--position-scale", type=float, help="ablation: metres per plan-position unit (recipe's)")
+    p.add_argument("--position-scale", type=_positive_float, help="ablation: metres per plan-position unit (recipe's)")
     p.add_argument("--schedule", choices=("constant", "cosine"), help="ablation: learning-rate schedule (recipe's)")
-    p.add_argument("--posterior-ce", type=float, help="ablation: weight of a cross-entropy teaching the "
+    p.add_argument("--posterior-ce", type=_non_negative_float, help="ablation: weight of a cross-entropy teaching the "
                    "posterior the closest mode (default recipe: 1; reference: 0)")
-    p.add_argument("--prior-ce", type=float, help="ablation: weight of a cross-entropy teaching the prior the "
-                   "closest mode (with --mse-mode closest: winner-takes-all modes and a mode classifier)")
+    p.add_argument("--prior-ce", type=_non_negative_float, help="ablation: weight of a cross-entropy teaching the "
+                   "prior the closest mode (with --mse-mode closest: winner-takes-all modes and a mode classifier)")
     p.add_argument("--wta-top-k", type=_positive_int, help="ablation: with --mse-mode closest, the MSE trains "
                    "this many nearest modes at the start, falling to 1 over the first half of the epochs "
                    "(evolving winner-takes-all; recipe's: 1)")
-    p.add_argument("--kl-weight", type=float, help="ablation: weight of KL(q || p) (recipe's)")
-    p.add_argument("--offroad", type=float, help="ablation: weight of the off-road loss term (recipe's)")
+    p.add_argument("--kl-weight", type=_non_negative_float, help="ablation: weight of KL(q || p) (recipe's)")
+    p.add_argument("--offroad", type=_non_negative_float, help="ablation: weight of the off-road loss term (recipe's)")
     p.add_argument("--offroad-margin", type=_non_negative_float, help="ablation: metres of road beside sidewalk "
                    "or vegetation the off-road term charges for (recipe's: 0)")
     p.add_argument("--dropout", type=_probability, help="ablation: dropout on the conv features and the fusion "
@@ -713,6 +744,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("aggregate", help="mean and spread over runs (seeds) of evaluation reports")
     p.add_argument("reports", nargs="+", help="eval.json files written by evaluate --json")
     p.add_argument("--json", help="also write the aggregate here")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.set_defaults(func=cmd_aggregate)
 
     p = sub.add_parser("curves", help="learning curves of training runs: where each plateaued, and a plot")
@@ -723,11 +755,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--label", action="append", help="a name per run, in order (default: the folder name)")
     p.add_argument("--window", type=_positive_int, default=5,
                    help="epochs at the end over which the gain in validation ADE_FULL is measured")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.set_defaults(func=cmd_curves)
 
     p = sub.add_parser("show", help="draw a sample (and a checkpoint's predicted modes) as a PNG")
     p.add_argument("dir")
-    p.add_argument("--index", type=int, default=0)
+    p.add_argument("--index", type=_non_negative_int, default=0)
     p.add_argument("--split", default="test")
     p.add_argument("--out", required=True)
     p.add_argument("--checkpoint")
@@ -735,6 +768,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--selection", choices=("prior", "drivable"),
                    help="the mode drawn as the trajectory (default: the checkpoint's; the prior's arg-max is drawn "
                    "red where it differs)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.set_defaults(func=cmd_show)
 
     p = sub.add_parser("evaluate", help="the paper's metrics for a checkpoint (or several) on a dataset split")
@@ -753,17 +787,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--selection", choices=("prior", "drivable"),
                    help="which mode is the trajectory: the prior's arg-max, or the most likely mode that stays off "
                    "sidewalk and vegetation (default: the checkpoint's)")
+    p.add_argument("--force", action="store_true", help="replace existing reports")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("predict", help="the modes and the chosen trajectory of one sample (JSON + its PNG)")
     p.add_argument("--checkpoint", required=True, help="model.safetensors, a .ckpt, or the authors' .pth")
     p.add_argument("--sample", required=True, help="<segment>/graphs/<j>.json")
     p.add_argument("--json", help="also write the prediction to this JSON file")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.set_defaults(func=cmd_predict)
 
     p = sub.add_parser("import-weights", help="the authors' published state_dict (.pth) as our model.safetensors")
     p.add_argument("weights")
     p.add_argument("--out", required=True)
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.set_defaults(func=cmd_import_weights)
 
     p = sub.add_parser("replay", help="a recorded or new drive through the online generator (10 Hz)")
@@ -773,7 +810,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--segment", help="SPLIT/NAME, e.g. test/0003")
     p.add_argument("--from", dest="start", help="or a new drive: start lat,lon (or node id)")
     p.add_argument("--to", help="and destination lat,lon (or node id)")
-    p.add_argument("--seed", type=int, default=0, help="of the new drive's world and simulation")
+    p.add_argument("--seed", type=_seed, default=0, help="of the new drive's world and simulation")
     p.add_argument("--backend", choices=("eager", "jit", "compile", "autotune"), default="eager")
     p.add_argument("--precision", choices=("fp32", "bf16", "int8"), default="fp32")
     p.add_argument("--realtime", action="store_true", help="hold the drive's own 10 Hz instead of full speed")
@@ -782,6 +819,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cache-dir")
     p.add_argument("--semantic", help="the semantic map to crop from: a GeoTIFF (any CRS) or a PNG + .pgw "
                    "(default: the drive's generated world)")
+    p.add_argument("--force", action="store_true", help="replace existing output files")
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("bench", help="inference, training, loading and online speed on this machine")
@@ -789,17 +827,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", help="also write the measurements to this JSON file")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--threads", type=_non_negative_int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("export", help="a model with its preprocessing as ONNX or TorchScript (dynamic batch)")
     p.add_argument("checkpoint", help="model.safetensors or a .ckpt")
     p.add_argument("--format", choices=("onnx", "torchscript"), default="onnx")
     p.add_argument("--out", required=True)
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.set_defaults(func=cmd_export)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    for stream in (sys.stdout, sys.stderr):  # a file name that is not UTF-8 prints as \x escapes, not a crash
+        if hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="backslashreplace")
     args = build_parser().parse_args(argv)
     try:
         args.func(args)

@@ -11,8 +11,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
-import signal
 import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
@@ -26,6 +26,7 @@ from tridentnet.data.config import LoaderConfig
 from tridentnet.data.layout import Segment, read_routed, read_semantic
 from tridentnet.data.meta import DatasetMeta
 from tridentnet.data.scan import SplitScan, scan_segments
+from tridentnet.files import pid_alive, pool_worker_init, regular_file
 
 CACHE_VERSION = 2  # 2: maneuver and junction labels
 _CHUNK = 64
@@ -67,15 +68,10 @@ def cache_key(segments: list[Segment], meta: DatasetMeta, config: LoaderConfig) 
             if not path.is_dir():
                 continue
             for entry in sorted(os.scandir(path), key=lambda e: e.name):
-                digest.update(f"{segment.name}/{folder}/{entry.name}:".encode())
-                with open(entry.path, "rb") as f:
+                digest.update(f"{segment.name}/{folder}/{entry.name}:".encode("utf-8", "surrogateescape"))
+                with open(regular_file(Path(entry.path), "dataset file"), "rb") as f:
                     digest.update(hashlib.file_digest(f, "sha256").digest())
     return digest.hexdigest()[:16]
-
-
-def _ignore_interrupts() -> None:
-    """Worker initializer: Ctrl-C is the parent's to handle (it removes the half-built cache)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _fill_images(task: tuple[str, str, str, list[int], list[str]]) -> int:
@@ -105,7 +101,8 @@ def _write_images(out: Path, kind: str, paths: list[Path], channel_order: str, w
             for task in tasks:
                 bar.update(_fill_images(task))
         else:
-            with ProcessPoolExecutor(max_workers=workers, initializer=_ignore_interrupts) as pool:
+            with ProcessPoolExecutor(max_workers=workers, initializer=pool_worker_init,
+                                     initargs=(os.getpid(),)) as pool:
                 for done in pool.map(_fill_images, tasks):
                     bar.update(done)
 
@@ -123,6 +120,21 @@ def _write_scan(out: Path, scan: SplitScan, config: LoaderConfig) -> None:
     np.save(out / "pose.npy", stack(scan.pose, (3,), np.float64))
 
 
+_PARTIAL = re.compile(r"^\.[^/]*-pid(\d+)-[^/]*$")
+
+
+def remove_abandoned(cache_dir: Path) -> list[Path]:
+    """Remove the half-built caches of processes that died (``kill -9``: no ``finally`` ran). A builder names its
+    folder ``.<split>-<key>-pid<PID>-<random>``; one whose PID is gone is removed. Returns what was removed."""
+    removed = []
+    for entry in cache_dir.iterdir():
+        match = _PARTIAL.match(entry.name)
+        if match and entry.is_dir() and not pid_alive(int(match.group(1))):
+            shutil.rmtree(entry, ignore_errors=True)
+            removed.append(entry)
+    return removed
+
+
 def build_cache(root: Path, split: str, segments: list[Segment], meta: DatasetMeta, config: LoaderConfig,
                 cache_dir: Path, workers: int = 0) -> Path:
     """The cache folder of a split, built now if it is missing or out of date."""
@@ -131,9 +143,10 @@ def build_cache(root: Path, split: str, segments: list[Segment], meta: DatasetMe
     if (final / "info.json").exists():
         return final
     final.parent.mkdir(parents=True, exist_ok=True)
+    remove_abandoned(final.parent)
     scan = scan_segments(segments, meta.conventions, config)
     workers = workers or min(os.cpu_count() or 1, 8)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{split}-{key}-", dir=final.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{split}-{key}-pid{os.getpid()}-", dir=final.parent))
     try:
         _write_scan(tmp, scan, config)
         seg_paths = [segments[s] for s in scan.segment]

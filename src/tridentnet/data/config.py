@@ -4,16 +4,25 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from tridentnet import TridentError
+from tridentnet.config import bounded, check_ranges
+
 
 @dataclass(frozen=True)
 class LoaderConfig:
-    horizon: int = 10  # H waypoints
-    spacing: float = 3.0  # metres between waypoints
-    densify: float = 0.2  # metres between interpolated poses
-    min_speed: float = 0.2  # m/s; slower samples are skipped
-    traversed: int = 20  # P plan nodes behind
-    planned: int = 20  # F plan nodes ahead
-    val_fraction: float = 0.1  # without a val split: this fraction of the train drives, held out whole
+    horizon: int = bounded(10, 1, 100)  # H waypoints
+    spacing: float = bounded(3.0, 0, 100, lo_open=True)  # metres between waypoints
+    densify: float = bounded(0.2, 0, 10, lo_open=True)  # metres between interpolated poses
+    min_speed: float = bounded(0.2, 0, 100)  # m/s; slower samples are skipped
+    traversed: int = bounded(20, 1, 256)  # P plan nodes behind
+    planned: int = bounded(20, 1, 256)  # F plan nodes ahead
+    # without a val split: this fraction of the train drives, held out whole
+    val_fraction: float = bounded(0.1, 0, 1, lo_open=True)
+
+    def __post_init__(self) -> None:
+        check_ranges(self, "loader")
+        if self.densify > self.spacing:
+            raise TridentError(f"loader.densify {self.densify} exceeds loader.spacing {self.spacing}")
 
     @property
     def nodes(self) -> int:

@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from tridentnet.data.meta import META_FILE, Conventions
+from tridentnet.data.meta import INCOMPLETE_MARK, META_FILE, Conventions
+from tridentnet.files import pool_worker_init
 from tridentnet.frames import crop_pixel_centres, ego_to_image, ego_to_map, map_to_ego, quaternion_from_yaw
 from tridentnet.semantic import SemanticClass, ids_to_colors
 
@@ -209,7 +210,9 @@ def write_fixture(root: str | Path, config: FixtureConfig | None = None,
             jobs.append((split, root / split / f"{k:03d}_{maneuver}", maneuver, world_yaw, origin, seed))
     workers = workers or min(len(jobs), os.cpu_count() or 1)
     frames = dict.fromkeys(config.splits, 0)
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    root.mkdir(parents=True, exist_ok=True)
+    (root / INCOMPLETE_MARK).write_text("tridentnet dataset fixture is writing this dataset\n")  # readers refuse it
+    with ProcessPoolExecutor(max_workers=workers, initializer=pool_worker_init, initargs=(os.getpid(),)) as pool:
         futures = [pool.submit(_write_job, job[1:], config, conventions) for job in jobs]
         for job, future in zip(jobs, futures, strict=True):
             frames[job[0]] += future.result()
@@ -217,6 +220,7 @@ def write_fixture(root: str | Path, config: FixtureConfig | None = None,
         meta = {"format": "tridentnet", "generator": {"name": "tridentnet.data.fixture", **asdict(config)},
                 "conventions": asdict(conventions)}
         (root / META_FILE).write_text(json.dumps(meta, indent=2))
+    (root / INCOMPLETE_MARK).unlink()  # complete: only now do readers take it
     return frames
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -11,6 +10,7 @@ import numpy as np
 from PIL import Image
 
 from tridentnet import TridentError
+from tridentnet.files import read_json, regular_file, shown
 from tridentnet.semantic import classify_colours
 
 GRAPHS, SEMANTIC, ROUTED = "graphs", "semantic", "routed"
@@ -82,12 +82,11 @@ def find_splits(root: Path) -> dict[str, list[Segment]]:
 
 
 def read_graph(path: Path) -> dict[str, Any]:
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
-        raise TridentError(f"{path}: not readable JSON ({type(err).__name__}: {str(err)[:200]})") from err
+    """A sample's JSON: a regular file (a pipe or a device would hang the reader), at most 64 MiB, nested at
+    most 64 deep (tridentnet.files)."""
+    data = read_json(path, "sample JSON")
     if not isinstance(data, dict) or "pose" not in data:
-        raise TridentError(f"{path}: a sample needs at least a 'pose' key")
+        raise TridentError(f"{shown(path)}: a sample needs at least a 'pose' key")
     return data
 
 
@@ -114,6 +113,7 @@ def read_routed(path: Path, channel_order: str, size: int | None = None) -> np.n
 
 def _read_rgb(path: Path, size: int | None = None) -> np.ndarray:
     """An RGB image (H, W, 3); its size (when given) and colour mode are checked before it is decoded."""
+    regular_file(path, "image")
     try:
         with Image.open(path) as image:
             if size is not None and image.size != (size, size):

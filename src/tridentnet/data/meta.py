@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -10,6 +9,7 @@ from typing import Any, Literal
 
 from tridentnet import TridentError
 from tridentnet.config import from_dict, to_dict
+from tridentnet.files import read_json
 
 META_FILE = "meta.json"
 
@@ -60,12 +60,9 @@ class DatasetMeta:
         if (Path(root) / INCOMPLETE_MARK).exists():
             raise TridentError(f"{root}: its generation did not finish (killed?); delete the folder and generate "
                                "it again")
-        if not path.exists():
+        if not path.exists() and not path.is_symlink():
             return cls()
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as err:
-            raise TridentError(f"{path}: not readable JSON ({err})") from err
+        data = read_json(path, "meta.json")
         if not isinstance(data, dict):
             raise TridentError(f"{path}: expected a JSON object")
         try:

@@ -12,7 +12,6 @@ import json
 import math
 import os
 import shutil
-import signal
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -28,6 +27,7 @@ from tridentnet.data.meta import INCOMPLETE_MARK, Conventions
 from tridentnet.data.scan import scan_segments
 from tridentnet.drive.config import DriveConfig
 from tridentnet.drive.simulator import simulate, tightest_radius_ahead
+from tridentnet.files import is_empty_folder, pool_worker_init
 from tridentnet.generate.samples import SampleConfig, drive_labels, road_raster, write_drive
 from tridentnet.interrupts import CtrlC
 from tridentnet.maps import ODBL_NOTICE
@@ -119,8 +119,8 @@ class RegionSplit:
 _STATE: dict[str, Any] = {}
 
 
-def _init_worker(map_path: str, config: GeneratorConfig) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: it removes the output
+def _init_worker(parent: int, map_path: str, config: GeneratorConfig) -> None:
+    pool_worker_init(parent)  # Ctrl-C is the parent's to handle (it removes the output); die with the parent
     _STATE.update(base=read_map(map_path), config=config, variants={})
 
 
@@ -219,7 +219,7 @@ def _trim(segment: Path, keep: int) -> None:
 
 def generate(map_path: Path, out: Path, config: GeneratorConfig, workers: int = 0) -> dict[str, Any]:
     """Write the dataset; returns its summary (also in meta.json)."""
-    if out.exists() and any(out.iterdir()):
+    if out.exists() and not is_empty_folder(out):
         raise TridentError(f"{out}: exists and is not empty; choose a new folder")
     road_map = read_map(map_path)
     fraction = config.split_fraction or config.samples["train"] / sum(config.samples.values())
@@ -235,7 +235,7 @@ def generate(map_path: Path, out: Path, config: GeneratorConfig, workers: int = 
     ctrl_c = CtrlC().install()
     try:
         with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
-                                 initargs=(str(map_path), config)) as pool:
+                                 initargs=(os.getpid(), str(map_path), config)) as pool:
             for split in SPLITS:
                 counts[split] = _generate_split(pool, split, config.samples[split], out, staging, split_rule,
                                                 workers, ctrl_c)

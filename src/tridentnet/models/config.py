@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from tridentnet import TridentError
-from tridentnet.config import from_dict, to_dict
+from tridentnet.config import bounded, check_ranges, from_dict, to_dict
 
 ModelName = Literal["tridentnet_v2", "tridentnet"]
 Variant = Literal["pf", "stpf", "stcpf"]
@@ -23,21 +23,21 @@ class ConvEncoderConfig:
     """Conv stack (no padding, LeakyReLU between convs) + flatten + Linear; used for the semantic crop and
     for the baseline's rasterized plan."""
 
-    in_channels: int = 3
-    input_size: int = 200  # the image is resized to input_size x input_size first
-    channels: tuple[int, ...] = (32, 48, 64, 64)
-    kernels: tuple[int, ...] = (7, 5, 3, 3)
-    strides: tuple[int, ...] = (2, 2, 2, 2)
-    out_dim: int = 1024
-    shift: float = 0.5  # pixels scaled to [0, 1], minus shift, then normalised
-    mean: tuple[float, ...] = IMAGENET_MEAN
-    std: tuple[float, ...] = IMAGENET_STD
+    in_channels: int = bounded(3, 1, 16)
+    input_size: int = bounded(200, 8, 1024)  # the image is resized to input_size x input_size first
+    channels: tuple[int, ...] = bounded((32, 48, 64, 64), 1, 1024)
+    kernels: tuple[int, ...] = bounded((7, 5, 3, 3), 1, 31)
+    strides: tuple[int, ...] = bounded((2, 2, 2, 2), 1, 8)
+    out_dim: int = bounded(1024, 1, 8192)
+    shift: float = bounded(0.5, -10, 10)  # pixels scaled to [0, 1], minus shift, then normalised
+    mean: tuple[float, ...] = bounded(IMAGENET_MEAN, -10, 10)
+    std: tuple[float, ...] = bounded(IMAGENET_STD, 0, 100, lo_open=True)
     # how the image is brought to input_size: "area" (box average; ours) or "pil_bilinear" (PIL's BILINEAR
     # resize of 8-bit RGB, rounded after each axis as PIL does: the authors' preprocessing, for their weights)
     resize: Literal["area", "pil_bilinear"] = "area"
     # dropout on the flattened conv features before the Linear, while training (0: off, the reference); the
     # Linear over 64 x 11 x 11 features holds most of the encoder's weights and is where it memorises roads
-    dropout: float = 0.0
+    dropout: float = bounded(0.0, 0, 1)
 
     def feature_size(self) -> int:
         size = self.input_size
@@ -52,15 +52,15 @@ class ConvEncoderConfig:
 class GraphEncoderConfig:
     """Self-attention over the (P + F) x 3 plan graph, then an MLP (paper Eq. 2)."""
 
-    traversed: int = 20  # P
-    planned: int = 20  # F
-    node_dim: int = 3  # (px, py, feature code)
+    traversed: int = bounded(20, 1, 256)  # P
+    planned: int = bounded(20, 1, 256)  # F
+    node_dim: int = bounded(3, 3, 3)  # (px, py, feature code)
     # Node positions are divided by this many metres before the encoder. The reference feeds raw metres
     # (position_scale=1); at 10 the attention and the MLP start unsaturated and training converges far faster
     # (docs/decisions.md). Same parameters either way.
-    position_scale: float = 10.0
-    hidden: int = 2400
-    out_dim: int = 1024
+    position_scale: float = bounded(10.0, 0, 1e4, lo_open=True)
+    hidden: int = bounded(2400, 1, 16384)
+    out_dim: int = bounded(1024, 1, 8192)
 
     @property
     def nodes(self) -> int:
@@ -71,16 +71,16 @@ class GraphEncoderConfig:
 class CVAEConfig:
     """Fusion, 12-mode categorical latent, Bi-LSTM recognition branch and GRU decoder."""
 
-    modes: int = 12
-    horizon: int = 10
-    fusion_hidden: int = 256
-    context_dim: int = 128  # h_m
-    lstm_hidden: int = 32
-    decoder_hidden: int = 128
-    logit_clamp: float = 2.5
-    var_min: float = 0.2
-    var_max: float = 1.0
-    cov_abs_max: float = 0.1
+    modes: int = bounded(12, 1, 64)
+    horizon: int = bounded(10, 1, 100)
+    fusion_hidden: int = bounded(256, 1, 8192)
+    context_dim: int = bounded(128, 1, 8192)  # h_m
+    lstm_hidden: int = bounded(32, 1, 4096)
+    decoder_hidden: int = bounded(128, 1, 4096)
+    logit_clamp: float = bounded(2.5, 0, 100, lo_open=True)
+    var_min: float = bounded(0.2, 0, 100, lo_open=True)
+    var_max: float = bounded(1.0, 0, 100, lo_open=True)
+    cov_abs_max: float = bounded(0.1, 0, 100)
     # "hard": the reference's clamps (zero gradient outside the bounds). "soft": the same ranges reached
     # smoothly, so a gradient always flows: logits = limit * tanh(centred / limit), each variance
     # var_min + (var_max - var_min) * sigmoid(raw), the covariance cov_abs_max * tanh(raw).
@@ -89,19 +89,20 @@ class CVAEConfig:
     # needs weights 10x smaller for a 30 m horizon and trains much faster; same parameter count.
     increments: bool = False
     # dropout on the fusion input [h_plan, h_sem] while training (0: off, the reference)
-    dropout: float = 0.0
+    dropout: float = bounded(0.0, 0, 1)
 
 
 @dataclass(frozen=True)
 class LossConfig:
     """Paper Eq. 1: -ELBO + MSE, with switches for ablations."""
 
-    ll_clamp: float | None = 6.0  # per-waypoint log-likelihood clamped at this maximum; None = no clamp
+    # per-waypoint log-likelihood clamped at this maximum; None = no clamp
+    ll_clamp: float | None = bounded(6.0, -1e6, 1e6)
     mse: bool = True  # add the MSE of the most likely posterior mode
     # "mean": the mean of the squared error over all H x 2 coordinates (the reference);
     # "sum_xy": squared distance summed over x and y, mean over waypoints (2x "mean")
     mse_reduction: Literal["mean", "sum_xy"] = "mean"
-    kl_weight: float = 1.0  # weight of KL(q || p) in -ELBO (1: the paper's Eq. 1)
+    kl_weight: float = bounded(1.0, 0, 1e6)  # weight of KL(q || p) in -ELBO (1: the paper's Eq. 1)
     # which mode the MSE term trains: "posterior" (q's arg-max, the paper), "closest" (the mode nearest the
     # truth, winner-takes-all: each mode specialises, the modes cannot collapse into one) or "both" (the sum of
     # the two terms: q's arg-max still learns every sample, and the nearest mode is pulled further towards it)
@@ -110,22 +111,22 @@ class LossConfig:
     # that number falls geometrically to 1 over the first wta_anneal fraction of the epochs (evolving
     # winner-takes-all: every mode is pulled into the data before the modes specialise, so fewer stay unused)
     # (1: plain winner-takes-all from the first step)
-    wta_top_k_start: int = 1
-    wta_anneal: float = 0.5
+    wta_top_k_start: int = bounded(1, 1, 64)
+    wta_anneal: float = bounded(0.5, 0, 1)
     # weight of the off-road term: the mean depth (metres) of all modes' waypoints inside sidewalk or
     # vegetation cells of the sample's crop (0: off, the paper)
-    offroad_weight: float = 0.0
+    offroad_weight: float = bounded(0.0, 0, 1e6)
     # metres of road beside sidewalk or vegetation that the off-road term already charges for (models.offroad):
     # its gradient then moves waypoints off the kerb before they cross it (0: depth inside the violation only)
-    offroad_margin: float = 0.0
+    offroad_margin: float = bounded(0.0, 0, 100)
     # weight of a cross-entropy that teaches the posterior q(z|m,y) which mode lies closest to the truth (the
     # mixture's own answer to "which mode explains y"); breaks the symmetry that lets q collapse onto the prior
     # (0: off, the paper)
-    posterior_ce_weight: float = 0.0
+    posterior_ce_weight: float = bounded(0.0, 0, 1e6)
     # weight of a cross-entropy that teaches the prior p(z|m) directly which mode lies closest to the truth (with
     # mse_mode "closest": the winner-takes-all regression and mode classifier of MultiPath-style planners; the
     # arg-max is then the prior's guess of the best mode) (0: off, the paper)
-    prior_ce_weight: float = 0.0
+    prior_ce_weight: float = bounded(0.0, 0, 1e6)
     # which modes the mixture log-likelihood trains: "all" (the paper: every mode, weighted per waypoint by
     # its responsibility) or "closest" (the same value, but its gradient reaches only the Gaussians of the mode
     # nearest the truth; the weights q still learn from all of them): losing modes are no longer pulled in, which
@@ -134,14 +135,14 @@ class LossConfig:
     # with ll_modes "closest": the fraction of the run's epochs that still train every mode ("all"), before the
     # cut or the fade (the pull fits the modes to the data fast early on, and closes them only later) (0: from the
     # start)
-    ll_closest_from: float = 0.0
+    ll_closest_from: float = bounded(0.0, 0, 1)
     # with ll_modes "closest": the fraction of the run over which the losing modes' share of the likelihood's
     # gradient fades linearly from 1 (at ll_closest_from) to ll_pull_floor, instead of the cut in one step (0: the
     # step)
-    ll_closest_ramp: float = 0.0
+    ll_closest_ramp: float = bounded(0.0, 0, 1)
     # with ll_modes "closest": the share of the likelihood's gradient the losing modes keep after the cut or the
     # fade, to the end of the run (0: none; with ll_closest_from 0, a weaker pull all along)
-    ll_pull_floor: float = 0.0
+    ll_pull_floor: float = bounded(0.0, 0, 1)
 
 
 @dataclass(frozen=True)
@@ -150,13 +151,13 @@ class ModelConfig:
 
     model: ModelName = "tridentnet_v2"
     variant: Variant = "stpf"  # node features of the plan graph (TridentNetV2 only)
-    crop_size: int = 400  # semantic crop, pixels
-    resolution: float = 0.2  # semantic crop, m/px
+    crop_size: int = bounded(400, 8, 4096)  # semantic crop, pixels
+    resolution: float = bounded(0.2, 0, 100, lo_open=True)  # semantic crop, m/px
     semantic: ConvEncoderConfig = field(default_factory=ConvEncoderConfig)
     graph: GraphEncoderConfig = field(default_factory=GraphEncoderConfig)
     raster: ConvEncoderConfig = field(default_factory=ConvEncoderConfig)  # TridentNet baseline only
-    raster_size: int = 200  # rasterized plan, pixels
-    raster_resolution: float = 0.5  # rasterized plan, m/px
+    raster_size: int = bounded(200, 8, 4096)  # rasterized plan, pixels
+    raster_resolution: float = bounded(0.5, 0, 100, lo_open=True)  # rasterized plan, m/px
     cvae: CVAEConfig = field(default_factory=CVAEConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     recipe: str = "custom"  # the named recipe this config was made from (tridentnet.models.recipes), if any
@@ -177,6 +178,16 @@ class ModelConfig:
             raise TridentError(f"unknown model frame {self.frame!r}; choose ego or authors")
         if self.selection not in SELECTIONS:
             raise TridentError(f"unknown mode selection {self.selection!r}; choose one of {', '.join(SELECTIONS)}")
+        check_ranges(self)
+        if self.cvae.var_min > self.cvae.var_max:
+            raise TridentError(f"cvae.var_min {self.cvae.var_min} exceeds cvae.var_max {self.cvae.var_max}")
+        for part in ("semantic", "raster"):
+            encoder = getattr(self, part)
+            if not len(encoder.channels) == len(encoder.kernels) == len(encoder.strides) >= 1:
+                raise TridentError(f"{part}: channels, kernels and strides must be equally long (>= 1)")
+            if len(encoder.mean) != encoder.in_channels or len(encoder.std) != encoder.in_channels:
+                raise TridentError(f"{part}: mean and std need one value per input channel ({encoder.in_channels})")
+            encoder.feature_size()
 
     def to_dict(self) -> dict:
         return to_dict(self)

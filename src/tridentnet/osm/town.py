@@ -12,6 +12,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from tridentnet.files import write_text
 from tridentnet.osm.projection import LocalFrame
 
 
@@ -69,7 +70,7 @@ class _Builder:
         return "\n".join(lines) + "\n"
 
 
-def write_town(path: str | Path, config: TownConfig | None = None) -> dict[str, int]:
+def write_town(path: str | Path, config: TownConfig | None = None, force: bool = False) -> dict[str, int]:
     """Write the town to ``path`` (.osm); returns the counts of what it holds."""
     config = config or TownConfig()
     rng = np.random.default_rng(config.seed)
@@ -163,6 +164,6 @@ def write_town(path: str | Path, config: TownConfig | None = None) -> dict[str, 
         b.way([*ring, ring[0]], {"leisure": "park", "name": "Park"})
         counts["parks"] += 1
 
-    Path(path).write_text(b.xml())
+    write_text(path, b.xml(), force=force, what="town --out")
     counts["nodes"] = len(b.nodes)
     return counts

@@ -8,6 +8,8 @@ ego frame. The batch size is dynamic.
 
 from __future__ import annotations
 
+import os
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -15,6 +17,7 @@ import torch
 from torch import nn
 
 from tridentnet import TridentError
+from tridentnet.files import check_output, write_atomic
 from tridentnet.models import TrajectoryGenerator
 
 INPUTS = ("semantic", "plan")
@@ -46,22 +49,40 @@ def example_inputs(net: TrajectoryGenerator, batch: int = 2) -> tuple[torch.Tens
     return semantic, plan
 
 
-def export(net: TrajectoryGenerator, out: Path, fmt: str) -> None:
-    """Write the model to ``out`` (via a temporary file: no half-written file under the final name)."""
+ONNX_SINGLE_FILE_BYTES = 1_500_000_000  # below ONNX's 2 GB protobuf limit, the weights stay inside the file
+
+
+def export(net: TrajectoryGenerator, out: Path, fmt: str, force: bool = False) -> None:
+    """Write the model to ``out`` through tridentnet.files.write_atomic (no half-written file under the final
+    name, no link followed). An ONNX model under 1.5 GB of weights (ours: 32 MB) is one self-contained file;
+    a larger one keeps its weights in ``out.data`` beside it, under that final name."""
     if fmt not in FORMATS:
         raise TridentError(f"unknown export format {fmt!r}; choose one of {', '.join(FORMATS)}")
     module = ExportedGenerator(net)
     for p in module.parameters():
         p.requires_grad_(False)
     inputs = example_inputs(net)
-    tmp = out.with_name(out.name + ".tmp")
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        if fmt == "torchscript":
-            torch.jit.save(torch.jit.trace(module, inputs, check_trace=False), str(tmp))
-        else:
+    weight_bytes = sum(p.numel() * p.element_size() for p in module.parameters())
+
+    def write(tmp: Path) -> None:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            if fmt == "torchscript":
+                torch.jit.save(torch.jit.trace(module, inputs, check_trace=False), str(tmp))
+                return
             batch = torch.export.Dim("batch", min=1, max=4096)
-            torch.onnx.export(module, inputs, str(tmp), input_names=list(INPUTS), output_names=list(OUTPUTS),
-                              dynamic_shapes={"semantic": {0: batch}, "plan": {0: batch}}, opset_version=OPSET,
-                              dynamo=True, verbose=False, optimize=True)
-    tmp.replace(out)
+            program = torch.onnx.export(module, inputs, None, input_names=list(INPUTS), output_names=list(OUTPUTS),
+                                        dynamic_shapes={"semantic": {0: batch}, "plan": {0: batch}},
+                                        opset_version=OPSET, dynamo=True, verbose=False, optimize=True)
+        if weight_bytes < ONNX_SINGLE_FILE_BYTES:
+            program.save(str(tmp), external_data=False)
+        else:  # saved under the final name in a private folder, so the model file names its weights file rightly
+            with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as folder:
+                program.save(str(Path(folder) / out.name), external_data=True)
+                for data in Path(folder).iterdir():
+                    if data.name != out.name:
+                        check_output(out.parent / data.name, "the ONNX weights", force)
+                        os.replace(data, out.parent / data.name)
+                os.replace(Path(folder) / out.name, tmp)
+
+    write_atomic(out, write, force=force, what="--out")

@@ -93,7 +93,7 @@ class OnlineGenerator:
         from tridentnet.world.raster import read_semantic_map
 
         road_map = read_map(osm)
-        raster = read_semantic_map(semantic, road_map.frame)
+        raster = read_semantic_map(semantic, road_map.frame, bounds=road_map.bounds())
         return cls(tridentnet.load(model, backend=backend, precision=precision), road_map, raster,
                    start=start, destination=destination, config=config)
 

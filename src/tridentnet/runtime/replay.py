@@ -25,6 +25,7 @@ from tridentnet.config import from_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import open_split
 from tridentnet.data.meta import DatasetMeta
+from tridentnet.files import write_atomic
 from tridentnet.generate.samples import ROUTE_FILE, SampleConfig
 from tridentnet.metrics.functional import displacement_errors, drivable_area_compliance
 from tridentnet.osm.ingest import RoadMap
@@ -177,7 +178,7 @@ def _score(steps: dict, data: Path, split: str, name: str, model: Model, cache_d
     return scores
 
 
-def frame_strip(result: dict[str, Any], resolution: float, out: Path, count: int = 6) -> None:
+def frame_strip(result: dict[str, Any], resolution: float, out: Path, count: int = 6, force: bool = False) -> None:
     """``count`` frames of the drive side by side: crop, plan, the 12 modes (the arg-max in yellow)."""
     from PIL import Image
 
@@ -197,6 +198,4 @@ def frame_strip(result: dict[str, Any], resolution: float, out: Path, count: int
     for tile in tiles:
         strip.paste(tile, (x, 0))
         x += tile.width
-    tmp = out.with_name(out.name + ".tmp.png")
-    strip.save(tmp)
-    tmp.replace(out)
+    write_atomic(out, lambda tmp: strip.save(tmp, format="PNG"), force=force, what="--out")

@@ -18,12 +18,17 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from tridentnet.config import bounded
+
 
 @dataclass(frozen=True)
 class AugmentConfig:
-    rotation_deg: float = 0.0  # each training sample is turned by a uniform angle in +-this (0: off)
-    plan_shift_m: float = 0.0  # standard deviation (metres, in x and in y) of the plan's random offset (0: off)
-    plan_rotation_deg: float = 0.0  # the plan alone is turned about the ego by a uniform angle in +-this (0: off)
+    # each training sample is turned by a uniform angle in +-this (0: off)
+    rotation_deg: float = bounded(0.0, 0, 180)
+    # standard deviation (metres, in x and in y) of the plan's random offset (0: off)
+    plan_shift_m: float = bounded(0.0, 0, 100)
+    # the plan alone is turned about the ego by a uniform angle in +-this (0: off)
+    plan_rotation_deg: float = bounded(0.0, 0, 180)
 
 
 def rotate_points(xy: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from tridentnet import TridentError
+from tridentnet.files import write_atomic
 
 DEFAULT_METRICS = ("val/ade_full", "val/fde", "val/dac_full", "val/min_ade_12", "train/loss_epoch",
                    "train/grad_norm_epoch")
@@ -108,7 +109,8 @@ def format_plateaus(runs: list[Curves], metric: str = MONITOR, window: int = 5) 
     return "\n".join(lines)
 
 
-def plot_curves(runs: list[Curves], out: Path, metrics: tuple[str, ...] = DEFAULT_METRICS) -> list[str]:
+def plot_curves(runs: list[Curves], out: Path, metrics: tuple[str, ...] = DEFAULT_METRICS,
+                force: bool = False) -> list[str]:
     """One panel per metric that some run logged, one line per run; written to ``out`` (PNG, or any format
     matplotlib knows by the suffix) through a temporary file, so a failed plot leaves nothing. Returns the
     metrics drawn."""
@@ -139,13 +141,10 @@ def plot_curves(runs: list[Curves], out: Path, metrics: tuple[str, ...] = DEFAUL
         ax.axis("off")
     axes.flat[0].legend(fontsize=7)
     fig.tight_layout()
-    tmp = out.with_name(f".{out.name}.tmp{out.suffix}")
     try:
-        fig.savefig(tmp, dpi=110)
-        tmp.replace(out)
+        write_atomic(out, lambda tmp: fig.savefig(tmp, dpi=110), force=force, what="the plot")
     except ValueError as err:  # a suffix matplotlib cannot write
         raise TridentError(f"{out}: {err}") from err
     finally:
         plt.close(fig)
-        tmp.unlink(missing_ok=True)
     return drawn

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import os
 from pathlib import Path
 from typing import Any
 
@@ -207,14 +205,6 @@ def format_table(results: dict[str, dict[str, float]], columns: tuple[str, ...])
         cells = "".join((f"{values[c]:.4f}" if c in values else "-").rjust(cell[c]) for c in columns)
         lines.append(name.ljust(width) + cells)
     return "\n".join(lines)
-
-
-def write_json(path: Path, payload: dict[str, Any]) -> None:
-    """Write JSON atomically: a reader never sees a half-written file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(payload, indent=2))
-    tmp.replace(path)
 
 
 def aggregate(reports: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:

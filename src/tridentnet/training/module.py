@@ -5,13 +5,13 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import lightning as L
 import torch
 
 from tridentnet import TridentError
-from tridentnet.config import from_dict, to_dict
+from tridentnet.config import bounded, from_dict, to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.metrics import TrajectoryMetrics
 from tridentnet.models import ModelConfig, TrajectoryGenerator, build_model
@@ -23,13 +23,13 @@ CHECKPOINT_KIND = "tridentnet"
 
 @dataclass(frozen=True)
 class OptimConfig:
-    lr: float = 9e-4  # Adam, as the authors
-    weight_decay: float = 0.0  # decoupled from the gradient (AdamW); 0 is plain Adam
+    lr: float = bounded(9e-4, 0, 10, lo_open=True)  # Adam, as the authors
+    weight_decay: float = bounded(0.0, 0, 100)  # decoupled from the gradient (AdamW); 0 is plain Adam
     # "constant" (the authors') or "cosine": the rate decays to 0 along a cosine over the whole run, per step
-    schedule: str = "constant"
+    schedule: Literal["constant", "cosine"] = "constant"
     # the gradients' total L2 norm is cut to this before each step (0: never, the authors'); typical norms of
     # TridentNetV2-STPF on the intersection set are 30-120 (docs/decisions.md)
-    grad_clip: float = 0.0
+    grad_clip: float = bounded(0.0, 0, 1e9)
 
 
 class TrajectoryModule(L.LightningModule):

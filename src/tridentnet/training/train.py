@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import math
+import os
 import random
 import sys
 import warnings
@@ -23,6 +23,7 @@ from tridentnet import TridentError, __version__
 from tridentnet.config import from_dict, to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataModule
+from tridentnet.files import LOCK_FILE, folder_lock, is_empty_folder, shown, write_json
 from tridentnet.interrupts import CtrlC
 from tridentnet.models import ModelConfig
 from tridentnet.models.io import save_model
@@ -61,6 +62,61 @@ def _devices(value: str) -> int | str | list[int]:
         return int(value)
     except ValueError as err:
         raise TridentError(f"--devices: expected auto, a count or a list like 0,1; got {value!r}") from err
+
+
+RUN_FILE = "run.json"  # written first into a run folder: what the run is (its configs, data, version)
+HALF_PRECISIONS = ("16-mixed", "16-true", "16")
+
+
+def is_secondary_process() -> bool:
+    """A DDP process other than the first of the first node (Lightning starts them with these variables): it
+    writes into the run folder the first process has already checked and locked."""
+    return any(os.environ.get(name, "0") != "0" for name in ("LOCAL_RANK", "NODE_RANK", "GROUP_RANK"))
+
+
+def check_machine(config: TrainConfig) -> None:
+    """Devices and precision against this machine, before any data is read or any folder made."""
+    import torch
+
+    accelerator = config.accelerator
+    gpu = torch.cuda.is_available() or (hasattr(torch.backends, "mps") and torch.backends.mps.is_available())
+    on_cpu = accelerator == "cpu" or (accelerator == "auto" and not gpu)
+    if on_cpu and str(config.precision) in HALF_PRECISIONS:
+        raise TridentError(f"--precision {config.precision}: float16 needs a GPU; on a CPU use bf16-mixed (fast "
+                           "where the CPU has AMX or AVX512-BF16) or 32-true")
+    devices = _devices(config.devices)
+    if on_cpu and devices != "auto":
+        cores = os.cpu_count() or 1
+        if not isinstance(devices, int) or not 1 <= devices <= cores:
+            raise TridentError(f"--devices {config.devices}: on a CPU, give a process count of 1..{cores} (this "
+                               "machine's cores) or auto")
+    elif accelerator in ("gpu", "cuda") and torch.cuda.is_available() and isinstance(devices, int | list):
+        count = torch.cuda.device_count()
+        wanted = devices if isinstance(devices, list) else list(range(devices))
+        if (devices == -1 and count) or not wanted:
+            return
+        if len(wanted) > count or max(wanted) >= count:
+            raise TridentError(f"--devices {config.devices}: this machine has {count} GPU(s)")
+
+
+def check_run_folder(out: Path, resume: Path | None) -> None:
+    """A run owns its folder: a new run needs a new or empty folder; --resume continues the run it names, in its
+    own folder (or in a new, empty one). A folder that holds something else is refused, naming what is there."""
+    if out.exists() and not out.is_dir():
+        raise TridentError(f"{shown(out)}: is a file; --out needs a folder for the run")
+    if not out.is_dir() or is_empty_folder(out):
+        return
+    if resume is not None and resume.resolve().parent.parent == out.resolve():
+        return  # the run's own folder
+    is_run = (out / RUN_FILE).is_file() or (out / "checkpoints").is_dir()
+    if is_run:
+        hint = ("choose a new --out, or continue it with --resume " + shown(out / "checkpoints" / "last.ckpt")
+                if resume is None else "a resumed run goes on in its own folder (leave out --out) or in an empty one")
+        raise TridentError(f"{shown(out)}: holds a previous run; {hint}")
+    names = sorted(p.name for p in out.iterdir() if p.name != LOCK_FILE)
+    shown_names = ", ".join(names[:4]) + (f" and {len(names) - 4} more" if len(names) > 4 else "")
+    raise TridentError(f"{shown(out)}: holds files that are not a run ({shown_names}); choose a new or empty --out "
+                       "(nothing was overwritten)")
 
 
 def _csv_version(out: Path) -> str:
@@ -212,10 +268,18 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig | None, 
         optim = recipe_optim(model.recipe)
     if augment is None:
         augment = recipe_augment(model.recipe)
-    previous = out / "checkpoints"
-    if resume is None and previous.is_dir() and any(previous.iterdir()):
-        raise TridentError(f"{out}: holds a previous run; choose a new --out, or continue it with "
-                           f"--resume {previous / 'last.ckpt'}")
+    if is_secondary_process():
+        return _train(data, out, model, optim, config, loader, cache_dir, resume, extra_callbacks, augment)
+    check_run_folder(out, resume)
+    check_machine(config)
+    with folder_lock(out, "train"):
+        check_run_folder(out, resume)  # again, under the lock
+        return _train(data, out, model, optim, config, loader, cache_dir, resume, extra_callbacks, augment)
+
+
+def _train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config: TrainConfig,
+           loader: LoaderConfig | None, cache_dir: Path | None, resume: Path | None,
+           extra_callbacks: list[Any] | None, augment: AugmentConfig) -> dict[str, Any]:
     if resume is not None:
         raw = read_checkpoint(resume)
         resumed = ModelConfig.from_dict(raw["hyper_parameters"]["model"])
@@ -254,6 +318,10 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig | None, 
                   "train_cache": datamodule._cache(datamodule.train_split).path.name}  # split-<content hash>
     module = TrajectoryModule.create(model, optim, augment, loader=loader_config, provenance=provenance)
     out.mkdir(parents=True, exist_ok=True)
+    if trainer.is_global_zero and not (out / RUN_FILE).exists():
+        write_json(out / RUN_FILE, {"kind": "tridentnet run", "model": model.to_dict(), "optim": to_dict(optim),
+                                    "augment": to_dict(augment), "loader": to_dict(loader_config),
+                                    "train": to_dict(config), "provenance": provenance}, what="the run file")
     # weights_only: Lightning reloads the file itself; never let it unpickle arbitrary objects
     try:
         trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resume else None, weights_only=True)
@@ -272,6 +340,6 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig | None, 
     summary["best_checkpoint"] = getattr(best, "best_model_path", "")
     summary["val"] = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
     if trainer.is_global_zero:
-        save_model(module.net, out / "model.safetensors", loader=to_dict(loader_config))
-        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        save_model(module.net, out / "model.safetensors", loader=to_dict(loader_config), force=True)
+        write_json(out / "summary.json", summary, force=True, what="the run summary", allow_nan=True)
     return summary

@@ -18,12 +18,26 @@ from typing import Any
 import numpy as np
 
 from tridentnet import TridentError
+from tridentnet.files import read_bytes, regular_file, shown, write_atomic, write_text
 from tridentnet.osm.projection import LocalFrame
 from tridentnet.semantic import PALETTE
 
 NUM_CLASSES = len(PALETTE)
 
 GEOTIFF_SUFFIXES = (".tif", ".tiff", ".gtif")
+# The largest semantic map we decode: Pillow's own decompression-bomb limit (2 x Image.MAX_IMAGE_PIXELS, 179 M
+# pixels: a 2.7 km square at 0.2 m/px, ~0.5 GB as colours, 0.2 GB as class ids); the embedded Helsinki world is
+# 48 M. A larger city: coarser pixels, or tiles. The same bound holds for a GeoTIFF and for its reprojection.
+def max_map_pixels() -> int:
+    from PIL import Image
+
+    return 2 * int(Image.MAX_IMAGE_PIXELS or 89_478_485)
+
+
+def _check_pixels(path: Path, width: int, height: int, what: str) -> None:
+    if width * height > max_map_pixels():
+        raise TridentError(f"{shown(path)}: {what} of {width} x {height} pixels is more than the "
+                           f"{max_map_pixels():,} a semantic map may have (docs/errors.md)")
 
 
 def _rasterio() -> Any:
@@ -65,30 +79,41 @@ class SemanticRaster:
         if not wld.is_file():
             raise TridentError(f"{png}: no world file {wld} (six lines: A, D, B, E, C, F)")
         try:
-            a, d, b, e, c, f = (float(v) for v in wld.read_text().split())
-        except ValueError as err:
+            a, d, b, e, c, f = (float(v) for v in read_bytes(wld, "world file", 4096).decode().split())
+        except (ValueError, UnicodeDecodeError) as err:
             raise TridentError(f"{wld}: expected six numbers (A, D, B, E, C, F)") from err
+        if not all(math.isfinite(v) for v in (a, d, b, e, c, f)):
+            raise TridentError(f"{wld}: expected six finite numbers (A, D, B, E, C, F)")
         if abs(b) > 1e-9 or abs(d) > 1e-9 or a <= 0 or not math.isclose(-e, a, rel_tol=1e-6):
             raise TridentError(f"{wld}: only north-up rasters with square pixels are supported")
-        limit, Image.MAX_IMAGE_PIXELS = Image.MAX_IMAGE_PIXELS, 2_000_000_000  # a city map is a large image
+        regular_file(png, "semantic map")
         try:
-            with Image.open(png) as image:
+            with Image.open(png) as image:  # the header only: the size is checked before any pixel is decoded
+                _check_pixels(png, *image.size, "an image")
                 ids = _ids_of_colours(np.asarray(image.convert("RGB")), png, channel_order)
+        except Image.DecompressionBombError as err:
+            raise TridentError(f"{shown(png)}: refused: more pixels than a semantic map may have ({err})") from err
         except OSError as err:
-            raise TridentError(f"{png}: not a readable image ({err})") from err
-        finally:
-            Image.MAX_IMAGE_PIXELS = limit
+            raise TridentError(f"{shown(png)}: not a readable image ({err})") from err
         return cls(raster=ids, origin=np.array([c - a / 2, f + a / 2]), resolution=a)
 
-    def write(self, png: str | Path) -> None:
-        """The raster as a class-colour PNG with its ``.pgw`` world file beside it."""
+    def write(self, png: str | Path, force: bool = False) -> None:
+        """The raster as a class-colour PNG with its ``.pgw`` world file beside it (the world file first: a PNG
+        is never there without the file that places it)."""
+        png = Path(png)
+        write_text(png.with_suffix(".pgw"), self.world_file(), force=force, what="the world file")
+        write_atomic(png, self.write_png, force=force, what="the semantic map")
+
+    def write_png(self, png: Path) -> None:
         from tridentnet.semantic import save_indexed_png
 
-        png = Path(png)
         save_indexed_png(png, self.raster)
+
+    def world_file(self) -> str:
+        """The six lines of a world file (A, D, B, E, C, F; C, F the centre of the top-left pixel)."""
         r = self.resolution
-        png.with_suffix(".pgw").write_text("\n".join(repr(float(v)) for v in (
-            r, 0.0, 0.0, -r, self.origin[0] + r / 2, self.origin[1] - r / 2)) + "\n")
+        return "\n".join(repr(float(v)) for v in (r, 0.0, 0.0, -r, self.origin[0] + r / 2,
+                                                   self.origin[1] - r / 2)) + "\n"
 
     @classmethod
     def read_geotiff(cls, path: str | Path, frame: LocalFrame, *, resolution: float | None = None,
@@ -105,6 +130,7 @@ class SemanticRaster:
             with rasterio.open(path) as src:
                 if src.crs is None:
                     raise TridentError(f"{path}: the GeoTIFF has no coordinate reference system")
+                _check_pixels(path, src.width, src.height, "a GeoTIFF")
                 ids = _class_ids(src, path, channel_order)
                 dst_crs = rasterio.crs.CRS.from_proj4(frame.proj4)
                 kwargs = {"resolution": resolution} if resolution else {}
@@ -114,6 +140,7 @@ class SemanticRaster:
                 if not math.isclose(abs(transform.e), res, rel_tol=1e-6):  # make the pixels square
                     transform = rasterio.Affine(res, 0.0, transform.c, 0.0, -res, transform.f)
                     height = int(math.ceil(height * abs(transform.e) / res))
+                _check_pixels(path, width, height, "its reprojection onto the map's frame")
                 out = np.zeros((height, width), np.uint8)
                 reproject(ids, out, src_transform=src.transform, src_crs=src.crs, src_nodata=None,
                           dst_transform=transform, dst_crs=dst_crs, dst_nodata=0, resampling=Resampling.nearest)
@@ -165,14 +192,30 @@ def _class_ids(src: Any, path: Path, channel_order: str) -> np.ndarray:
     raise TridentError(f"{path}: expected one band of class ids or three of class colours, found {src.count} bands")
 
 
-def read_semantic_map(path: str | Path, frame: LocalFrame, *, resolution: float | None = None) -> SemanticRaster:
-    """A semantic map by its suffix: a GeoTIFF (any CRS) or a class-colour PNG with its world file."""
+def read_semantic_map(path: str | Path, frame: LocalFrame, *, resolution: float | None = None,
+                      bounds: tuple[np.ndarray, np.ndarray] | None = None) -> SemanticRaster:
+    """A semantic map by its suffix: a GeoTIFF (any CRS) or a class-colour PNG with its world file. With
+    ``bounds`` (the road map's (lo, hi) corners in its frame, ``RoadMap.bounds()``), a map that does not overlap
+    the roads it is meant to serve is refused: its crops would all be unknown, and score DAC 1.000."""
     path = Path(path)
-    if not path.is_file():
-        raise TridentError(f"{path}: no such semantic map")
+    regular_file(path, "semantic map")
     if path.suffix.lower() in GEOTIFF_SUFFIXES:
-        return SemanticRaster.read_geotiff(path, frame, resolution=resolution)
-    raster = SemanticRaster.read(path)
-    if resolution and not math.isclose(resolution, raster.resolution, rel_tol=1e-6):
-        raise TridentError(f"{path}: its world file says {raster.resolution} m/px, not {resolution}")
+        raster = SemanticRaster.read_geotiff(path, frame, resolution=resolution)
+    else:
+        raster = SemanticRaster.read(path)
+        if resolution and not math.isclose(resolution, raster.resolution, rel_tol=1e-6):
+            raise TridentError(f"{path}: its world file says {raster.resolution} m/px, not {resolution}")
+    if bounds is not None:
+        check_overlap(raster, bounds, path)
     return raster
+
+
+def check_overlap(raster: SemanticRaster, bounds: tuple[np.ndarray, np.ndarray], path: Path) -> None:
+    """Refuse a raster whose footprint misses the road map's bounding box."""
+    (x0, y1), r = raster.origin, raster.resolution
+    x1, y0 = x0 + raster.raster.shape[1] * r, y1 - raster.raster.shape[0] * r
+    (lx, ly), (hx, hy) = bounds
+    if x1 < lx or x0 > hx or y1 < ly or y0 > hy:
+        centre = ((x0 + x1) / 2 - (lx + hx) / 2, (y0 + y1) / 2 - (ly + hy) / 2)
+        raise TridentError(f"{shown(path)}: the semantic map does not overlap the road map (its centre lies "
+                           f"{math.hypot(*centre) / 1000:,.1f} km from the roads'); is it of another place?")
