@@ -157,3 +157,102 @@ def test_pixel_transform_properties(x: float, y: float, size: int, resolution: f
     if math.isfinite(x + resolution):  # a step forward never moves down the image
         row2, _ = ego_to_pixel(np.array([x + resolution, y]), size, resolution)
         assert row2 <= row
+
+
+# ---- meta.json and a model file's metadata: arbitrary JSON in every field ------------------------------------
+
+_JSON = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=8),
+    lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=6), children, max_size=4),
+    max_leaves=12)
+
+
+def _fields(config: object, prefix: str = "") -> list[str]:
+    """Every dotted field name of a (nested) dataclass config."""
+    import dataclasses
+
+    names = []
+    for f in dataclasses.fields(config):  # type: ignore[arg-type]
+        value = getattr(config, f.name)
+        names += _fields(value, f"{prefix}{f.name}.") if dataclasses.is_dataclass(value) else [prefix + f.name]
+    return names
+
+
+def _put(tree: dict, dotted: str, value: object) -> dict:
+    node = tree
+    *parents, leaf = dotted.split(".")
+    for key in parents:
+        node = node.setdefault(key, {})
+    node[leaf] = value
+    return tree
+
+
+@settings(max_examples=MUTANTS, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(field=st.sampled_from(_fields(Conventions())), value=_JSON)
+def test_meta_json_with_any_value_in_any_field_loads_or_fails_clearly(tmp_path: Path, field: str,
+                                                                      value: object) -> None:
+    from tridentnet.data.meta import DatasetMeta
+
+    (tmp_path / "meta.json").write_text(json.dumps({"conventions": _put({}, field, value)}))
+    try:
+        meta = DatasetMeta.load(tmp_path)
+    except TridentError as err:
+        assert str(err).startswith(str(tmp_path / "meta.json")) and f"{field}: expected" in str(err) \
+            or "conventions" in str(err), str(err)
+        return
+    got = getattr(meta.conventions, field)
+    assert got == value and not isinstance(got, bool)  # accepted only as what the field is
+
+
+def _model_config_fields() -> list[str]:
+    from tridentnet.models import ModelConfig
+
+    return _fields(ModelConfig())
+
+
+@settings(max_examples=MUTANTS, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(field=st.sampled_from(_model_config_fields()), value=_JSON)
+def test_model_file_metadata_with_any_value_loads_or_fails_clearly(model_file: Path, tmp_path: Path, field: str,
+                                                                   value: object) -> None:
+    """A model file whose saved config has any JSON value in any field: it loads (the value was valid for the
+    field, and the weights still fit), or one TridentError names the file; never another exception, and never
+    an allocation the file's tensors do not back."""
+    import torch
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    from tridentnet.models.io import load_model
+
+    with safe_open(str(model_file), framework="pt") as f:
+        meta = f.metadata()
+        tensors = {k: f.get_tensor(k) for k in f.keys()}
+    config = _put(json.loads(meta["tridentnet_config"]), field, value)
+    path = tmp_path / "m.safetensors"
+    try:
+        text = json.dumps(config)
+    except ValueError:
+        return
+    save_file(tensors, str(path), metadata={**meta, "tridentnet_config": text})
+    try:
+        net = load_model(path)
+    except TridentError as err:
+        assert str(err).startswith(str(path)), str(err)
+        return
+    assert isinstance(net, torch.nn.Module)
+
+
+def test_model_file_errors_name_the_field(model_file: Path, tmp_path: Path) -> None:
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    from tridentnet.models.io import load_model
+
+    with safe_open(str(model_file), framework="pt") as f:
+        meta = f.metadata()
+        tensors = {k: f.get_tensor(k) for k in f.keys()}
+    config = _put(json.loads(meta["tridentnet_config"]), "cvae.modes", [12])
+    save_file(tensors, str(tmp_path / "m.safetensors"), metadata={**meta, "tridentnet_config": json.dumps(config)})
+    with pytest.raises(TridentError, match=r"its tridentnet config is not valid \(cvae.modes: expected a whole "
+                                           r"number, got \[12\]\)"):
+        load_model(tmp_path / "m.safetensors")

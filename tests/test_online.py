@@ -97,7 +97,7 @@ def test_replay_command(drives: tuple[Path, Path], model_file: Path, tmp_path: P
     report = json.loads((tmp_path / "r.json").read_text())
     assert report["scores"]["crops_equal_to_dataset"] == 1.0 and report["frames"] > 10
     assert out.stat().st_size > 1000
-    assert main([*args[:-2], "--segment", "test/nope"]) == 2
+    assert main([*args[:-2], "--segment", "test/nope", "--force"]) == 2
     assert "no such segment" in capsys.readouterr().err
 
 

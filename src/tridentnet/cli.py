@@ -7,6 +7,7 @@ import json
 import math
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import NoReturn
 
@@ -24,6 +25,17 @@ def _positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
     return value
+
+
+def _int_in(lo: int, hi: int) -> Callable[[str], int]:
+    """An argparse type: a whole number in lo..hi (a count that could exhaust the machine has a ceiling)."""
+    def parse(text: str) -> int:
+        value = int(text)
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"expected a whole number in {lo}..{hi:,}, got {text}")
+        return value
+    parse.__name__ = f"whole number in {lo}..{hi}"
+    return parse
 
 
 def _non_negative_int(text: str) -> int:
@@ -617,8 +629,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_dataset_info)
     p = dsub.add_parser("fixture", help="write the small synthetic junction dataset (tests, demo)")
     p.add_argument("--out", required=True)
-    p.add_argument("--train-segments", type=_positive_int, default=9)
-    p.add_argument("--test-segments", type=_positive_int, default=6)
+    p.add_argument("--train-segments", type=_int_in(1, 1000), default=9)
+    p.add_argument("--test-segments", type=_int_in(1, 1000), default=6)
     p.add_argument("--wander", type=_non_negative_float, default=0.3, help="lateral wander amplitude, metres")
     p.add_argument("--seed", type=_seed, default=0)
     p.set_defaults(func=cmd_dataset_fixture)
@@ -648,16 +660,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--map", default="helsinki", help="an OSM file, or 'helsinki' (embedded)")
     p.add_argument("--out", required=True)
     p.add_argument("--preset", default="nominal", choices=("nominal", "intersection"))
-    p.add_argument("--samples", type=_positive_int, help="total samples (train + test in the preset's ratio)")
+    p.add_argument("--samples", type=_int_in(1, 10_000_000), help="total samples (train + test in the preset's ratio)")
     p.add_argument("--seed", type=_seed, default=0)
-    p.add_argument("--sample-every", type=_positive_int, default=1,
+    p.add_argument("--sample-every", type=_int_in(1, 1000), default=1,
                    help="every n-th 10 Hz frame is a sample (fewer near copies); the rest only carry poses")
-    p.add_argument("--train-samples", type=_positive_int,
+    p.add_argument("--train-samples", type=_int_in(1, 10_000_000),
                    help="the training split's size alone (the test split and the region split stay as they are)")
-    p.add_argument("--warps", type=_non_negative_int, default=0,
+    p.add_argument("--warps", type=_int_in(0, 64), default=0,
                    help="spread the training drives over the map and this many stretched copies of it (new junction "
                         "angles from the same streets); test drives stay on the map as it is (default: 0)")
-    p.add_argument("--workers", type=_non_negative_int, default=0, help="processes (default: all cores)")
+    p.add_argument("--workers", type=_int_in(0, 256), default=0, help="processes (default: all cores)")
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("town", help="write a generated town as OSM XML (stop signs, signals, crossings)")
@@ -676,24 +688,24 @@ def build_parser() -> argparse.ArgumentParser:
                    "reference: the authors' math exactly, 35 epochs")
     p.add_argument("--out", help="run folder (default runs/<model>-<variant>)")
     length = p.add_mutually_exclusive_group()
-    length.add_argument("--epochs", type=_positive_int,
+    length.add_argument("--epochs", type=_int_in(1, 100_000),
                         help="default: the recipe's length (default: 4,900 steps; reference: 35 epochs)")
-    length.add_argument("--steps", type=_positive_int,
+    length.add_argument("--steps", type=_int_in(1, 100_000_000),
                         help="train the fewest whole epochs that make at least this many optimiser steps "
                         "(the default recipe's length: 4900, cosine-annealed)")
-    p.add_argument("--batch-size", type=_positive_int, default=32)
+    p.add_argument("--batch-size", type=_int_in(1, 65_536), default=32)
     p.add_argument("--lr", type=_positive_float, default=9e-4)
     p.add_argument("--seed", type=_seed, default=0, help="fixes initialisation, shuffling and augmentation")
     p.add_argument("--deterministic", action="store_true",
                    help="deterministic kernels only (GPUs; CPU training is deterministic already)")
-    p.add_argument("--checkpoint-every", type=_positive_int, default=5, help="epochs between checkpoints")
+    p.add_argument("--checkpoint-every", type=_int_in(1, 100_000), default=5, help="epochs between checkpoints")
     p.add_argument("--resume", help="checkpoint to resume from (e.g. RUN/checkpoints/last.ckpt)")
     p.add_argument("--accelerator", default="auto", help="cpu, gpu, auto, ...")
     p.add_argument("--devices", default="auto", help="auto, a count, or a list such as 0,1")
-    p.add_argument("--num-nodes", type=_positive_int, default=1)
+    p.add_argument("--num-nodes", type=_int_in(1, 100_000), default=1)
     p.add_argument("--strategy", default="auto", help="auto, ddp, ddp_spawn, ...")
     p.add_argument("--precision", default="32-true", choices=PRECISIONS)
-    p.add_argument("--num-workers", type=_non_negative_int, default=0, help="data loader worker processes")
+    p.add_argument("--num-workers", type=_int_in(0, 256), default=0, help="data loader worker processes")
     p.add_argument("--cache-dir", help="processed-dataset cache (default ~/.cache/tridentnet)")
     p.add_argument("--limit-train-batches", type=_batches, default=1.0,
                    help="a batch count (2) or a fraction of the epoch (0.5, 1.0)")
@@ -707,7 +719,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "posterior the closest mode (default recipe: 1; reference: 0)")
     p.add_argument("--prior-ce", type=_non_negative_float, help="ablation: weight of a cross-entropy teaching the "
                    "prior the closest mode (with --mse-mode closest: winner-takes-all modes and a mode classifier)")
-    p.add_argument("--wta-top-k", type=_positive_int, help="ablation: with --mse-mode closest, the MSE trains "
+    p.add_argument("--wta-top-k", type=_int_in(1, 64), help="ablation: with --mse-mode closest, the MSE trains "
                    "this many nearest modes at the start, falling to 1 over the first half of the epochs "
                    "(evolving winner-takes-all; recipe's: 1)")
     p.add_argument("--kl-weight", type=_non_negative_float, help="ablation: weight of KL(q || p) (recipe's)")
@@ -753,7 +765,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--metrics", help="comma-separated logged names to plot (default: validation ADE_FULL, FDE, "
                    "DAC_FULL, minADE_12, the training loss and gradient norm)")
     p.add_argument("--label", action="append", help="a name per run, in order (default: the folder name)")
-    p.add_argument("--window", type=_positive_int, default=5,
+    p.add_argument("--window", type=_int_in(1, 100_000), default=5,
                    help="epochs at the end over which the gain in validation ADE_FULL is measured")
     p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.set_defaults(func=cmd_curves)
@@ -778,7 +790,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="test")
     p.add_argument("--json", help="also write the results to this JSON file (one checkpoint)")
     p.add_argument("--json-dir", help="also write one report per checkpoint into this folder, as RUN-NAME.json")
-    p.add_argument("--batch-size", type=_positive_int, default=64)
+    p.add_argument("--batch-size", type=_int_in(1, 65_536), default=64)
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--cache-dir")
     p.add_argument("--precision", choices=("fp32", "bf16", "int8"), default="fp32",
@@ -826,7 +838,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="fewer paths and repeats: under a minute")
     p.add_argument("--json", help="also write the measurements to this JSON file")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
-    p.add_argument("--threads", type=_non_negative_int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--threads", type=_int_in(0, 1024), default=0, help="torch threads (0: torch's default)")
     p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.set_defaults(func=cmd_bench)
 

@@ -10,6 +10,7 @@ import numpy as np
 from PIL import Image
 
 from tridentnet import TridentError
+from tridentnet.data.meta import refuse_unfinished
 from tridentnet.files import read_json, regular_file, shown
 from tridentnet.semantic import classify_colours
 
@@ -67,6 +68,7 @@ def find_splits(root: Path) -> dict[str, list[Segment]]:
         raise TridentError(f"{root}: no such dataset folder")
     if not root.is_dir():
         raise TridentError(f"{root}: not a folder")
+    refuse_unfinished(root)
     if any(_is_segment(p) for p in root.iterdir() if p.is_dir()):
         return {root.name: find_segments(root)}
     splits = {}

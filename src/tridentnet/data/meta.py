@@ -39,13 +39,20 @@ class Conventions:
                 raise TridentError(f"conventions.{name}: expected metres per pixel > 0, got {getattr(self, name)!r}")
         for name in ("crop_size", "raster_size"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 2:
-                raise TridentError(f"conventions.{name}: expected a whole number of pixels >= 2, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, int) or not 2 <= value <= 8192:
+                raise TridentError(f"conventions.{name}: expected a whole number of pixels in 2..8192, got {value!r}")
         if self.node_frame not in ("negated", "ego") or self.channel_order not in ("RGB", "BGR"):
             raise TridentError("conventions: node_frame must be negated|ego and channel_order RGB|BGR")
 
 
 INCOMPLETE_MARK = ".generating"  # written first by the generator, removed when the dataset is complete
+
+
+def refuse_unfinished(root: Path) -> None:
+    """Every reader refuses a dataset whose writer (``generate``, ``dataset fixture``) did not finish."""
+    if (Path(root) / INCOMPLETE_MARK).exists():
+        raise TridentError(f"{root}: its generation did not finish (killed?); delete the folder and generate it "
+                           "again")
 
 
 @dataclass(frozen=True)
@@ -57,9 +64,7 @@ class DatasetMeta:
     @classmethod
     def load(cls, root: Path) -> DatasetMeta:
         path = Path(root) / META_FILE
-        if (Path(root) / INCOMPLETE_MARK).exists():
-            raise TridentError(f"{root}: its generation did not finish (killed?); delete the folder and generate "
-                               "it again")
+        refuse_unfinished(root)
         if not path.exists() and not path.is_symlink():
             return cls()
         data = read_json(path, "meta.json")

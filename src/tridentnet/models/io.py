@@ -8,7 +8,7 @@ from pathlib import Path
 
 import torch
 from safetensors import SafetensorError, safe_open
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file, save
 
 from tridentnet import TridentError
 from tridentnet.config import from_dict
@@ -51,7 +51,21 @@ def save_model(model: TrajectoryGenerator, path: str | Path, loader: dict | None
                 "tridentnet_version": __version__}
     if loader:
         metadata["tridentnet_loader"] = json.dumps(loader, sort_keys=True)
-    write_atomic(path, lambda tmp: save_file(tensors, str(tmp), metadata=metadata), force=force, what="--out")
+    write_atomic(path, lambda tmp: tmp.write_bytes(canonical_safetensors(save(tensors, metadata=metadata))),
+                 force=force, what="--out")
+
+
+def canonical_safetensors(blob: bytes) -> bytes:
+    """The same file with its JSON header's keys sorted: safetensors writes them in hash-map order, which varies
+    from run to run, so identical weights would hash differently. Offsets count from the data's start, so a
+    header of another length changes nothing else; it stays padded with spaces to 8 bytes, as safetensors does."""
+    import struct
+
+    (length,) = struct.unpack("<Q", blob[:8])
+    header = json.loads(blob[8 : 8 + length])
+    text = json.dumps(header, sort_keys=True, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 8)
+    return struct.pack("<Q", len(text)) + text + blob[8 + length :]
 
 
 def refuse_non_finite(tensors: dict[str, torch.Tensor], path: Path) -> None:

@@ -10,7 +10,7 @@ import torch
 
 from tridentnet import TridentError
 from tridentnet.models.config import ModelConfig
-from tridentnet.models.io import load_tensors_file
+from tridentnet.models.io import load_tensors_file, refuse_non_finite
 from tridentnet.models.networks import TrajectoryGenerator, build_model
 from tridentnet.models.recipes import recipe_model
 
@@ -76,6 +76,8 @@ def read_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
             raw = raw[key]
     if not isinstance(raw, dict) or not raw or not all(isinstance(v, torch.Tensor) for v in raw.values()):
         raise TridentError(f"{path}: not a state_dict (expected a mapping of parameter names to tensors)")
+    if not all(isinstance(k, str) for k in raw):
+        raise TridentError(f"{path}: not a state_dict (a parameter name that is not a string)")
     return {k.removeprefix("module."): v for k, v in raw.items()}
 
 
@@ -95,5 +97,7 @@ def import_reference(path: str | Path) -> TrajectoryGenerator:
         if tuple(tensor.shape) != tuple(ours[name].shape):
             raise TridentError(f"{path}: {name} has shape {tuple(tensor.shape)}, the model needs "
                                f"{tuple(ours[name].shape)} (another variant or size of the model?)")
-    model.load_state_dict({k: v.float() for k, v in renamed.items()})
+    weights = {k: v.float() for k, v in renamed.items()}
+    refuse_non_finite(weights, Path(path))
+    model.load_state_dict(weights)
     return model.eval()

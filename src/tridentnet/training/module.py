@@ -15,7 +15,7 @@ from tridentnet.config import bounded, from_dict, to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.metrics import TrajectoryMetrics
 from tridentnet.models import ModelConfig, TrajectoryGenerator, build_model
-from tridentnet.models.io import load_model, load_tensors_file, read_loader_config
+from tridentnet.models.io import check_shapes, load_model, load_tensors_file, read_loader_config, refuse_non_finite
 from tridentnet.training.augment import AugmentConfig, augment_batch
 
 CHECKPOINT_KIND = "tridentnet"
@@ -174,10 +174,24 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         return module.to(map_location).eval()
     raw = read_checkpoint(path)
     hparams = raw["hyper_parameters"]
-    module = TrajectoryModule(model=hparams["model"], optim=hparams.get("optim"), loader=hparams.get("loader"),
-                              provenance=hparams.get("provenance"))
     try:
-        module.load_state_dict(raw["state_dict"])
+        config = ModelConfig.from_dict(hparams["model"])
+    except TridentError as err:
+        raise TridentError(f"{path}: its model config is not valid ({err})") from err
+    state = raw["state_dict"]
+    if not isinstance(state, dict) or not all(isinstance(k, str) and isinstance(v, torch.Tensor)
+                                              for k, v in state.items()):
+        raise TridentError(f"{path}: not a tridentnet checkpoint (its state_dict is not names to tensors)")
+    net_state = {k.removeprefix("net."): v for k, v in state.items() if k.startswith("net.")}
+    check_shapes(config, {k: tuple(v.shape) for k, v in net_state.items()}, path)  # before anything is built
+    refuse_non_finite(net_state, path)
+    try:
+        module = TrajectoryModule(model=hparams["model"], optim=hparams.get("optim"), loader=hparams.get("loader"),
+                                  provenance=hparams.get("provenance"))
+    except TridentError as err:
+        raise TridentError(f"{path}: its config is not valid ({err})") from err
+    try:
+        module.load_state_dict(state)
     except RuntimeError as err:
         raise TridentError(f"{path}: weights do not match the model its config describes ({err})") from err
     return module.to(map_location).eval()
