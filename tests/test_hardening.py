@@ -413,3 +413,39 @@ def test_aggregate_refuses_the_same_report_twice(tmp_path: Path, capsys) -> None
     shutil.copy(tmp_path / "a.json", tmp_path / "b.json")
     line = fails(capsys, "aggregate", tmp_path / "a.json", tmp_path / "b.json")
     assert "b.json: the same report as" in line and "give each run once" in line
+
+
+def test_a_second_generate_into_the_same_folder_is_refused_naming_the_first(tmp_path: Path) -> None:
+    out = tmp_path / "g"
+    first = subprocess.Popen([sys.executable, "-m", "tridentnet.cli", "generate", "--map", "helsinki", "--out",
+                              str(out), "--samples", "3000", "--workers", "1"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / ".tridentnet.lock").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        second = run_cli("generate", "--map", "helsinki", "--out", out, "--samples", "300", "--workers", "1")
+        lines = second.stderr.strip().splitlines()
+        assert second.returncode == 2 and len(lines) == 1, second.stderr
+        assert f"generate is already writing here (PID {first.pid})" in lines[0]
+        assert first.poll() is None  # the first goes on, untouched
+    finally:
+        first.kill()
+        first.wait()
+
+
+def test_force_replaces_only_a_dataset_we_wrote(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    out = tmp_path / "fx"
+    (out / "train" / "old").mkdir(parents=True)
+    (out / "meta.json").write_text(json.dumps({"format": "tridentnet"}))  # as a generated set's
+    args = ["dataset", "fixture", "--out", str(out), "--train-segments", "1", "--test-segments", "1"]
+    assert "exists and is not empty" in fails(capsys, *args)
+    assert main([*args, "--force"]) == 0
+    capsys.readouterr()
+    assert not (out / "train" / "old").exists() and (out / "test").is_dir()
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("years of work")
+    line = fails(capsys, "dataset", "fixture", "--out", mine, "--force")
+    assert "--force replaces only a dataset tridentnet wrote" in line
+    assert (mine / "thesis.tex").read_text() == "years of work"

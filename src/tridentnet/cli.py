@@ -12,7 +12,17 @@ from pathlib import Path
 from typing import NoReturn
 
 from tridentnet import TridentError
-from tridentnet.files import check_output, clear_folder, folder_lock, is_empty_folder, shown, write_atomic, write_json
+from tridentnet.data.meta import INCOMPLETE_MARK
+from tridentnet.files import (
+    check_output,
+    clear_folder,
+    folder_lock,
+    is_empty_folder,
+    read_json,
+    shown,
+    write_atomic,
+    write_json,
+)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -108,6 +118,24 @@ def _new_folder(path: Path) -> None:
         raise TridentError(f"{shown(path)}: exists and is not empty; choose a new folder")
 
 
+def _replace_dataset(path: Path, force: bool) -> None:
+    """With --force, empty a folder that holds a dataset we wrote (its meta.json says so, or it is an unfinished
+    one of ours), so that it is written anew; any other folder is never emptied."""
+    if not force or not path.is_dir() or is_empty_folder(path):
+        return
+    meta = path / "meta.json"
+    ours = (path / INCOMPLETE_MARK).is_file()
+    if meta.is_file():
+        try:
+            ours = ours or read_json(meta, "meta.json").get("format") == "tridentnet"
+        except (TridentError, AttributeError):
+            ours = False
+    if not ours:
+        raise TridentError(f"{shown(path)}: --force replaces only a dataset tridentnet wrote (its meta.json says "
+                           "so); this folder holds something else (nothing was removed)")
+    clear_folder(path)
+
+
 def cmd_params(args: argparse.Namespace) -> None:
     from tridentnet.models import ModelConfig, build_model, count_parameters
 
@@ -131,10 +159,12 @@ def cmd_dataset_fixture(args: argparse.Namespace) -> None:
     from tridentnet.data.fixture import FixtureConfig, write_fixture
 
     out = Path(args.out)
-    _new_folder(out)
+    if not args.force:
+        _new_folder(out)
     config = FixtureConfig(splits={"train": args.train_segments, "test": args.test_segments}, seed=args.seed,
                            wander=args.wander)
     with folder_lock(out, "dataset fixture"):
+        _replace_dataset(out, args.force)
         _new_folder(out)  # again, under the lock: another writer may have begun
         frames = write_fixture(out, config)
     print(f"wrote {out}: " + ", ".join(f"{split} {n} frames" for split, n in frames.items()))
@@ -463,7 +493,6 @@ def cmd_route(args: argparse.Namespace) -> None:
 
 
 def cmd_generate(args: argparse.Namespace) -> None:
-    from tridentnet.data.meta import INCOMPLETE_MARK
     from tridentnet.generate.generator import generate, preset_config
     from tridentnet.maps import resolve_map
 
@@ -476,6 +505,7 @@ def cmd_generate(args: argparse.Namespace) -> None:
         if (out / INCOMPLETE_MARK).is_file():  # our own killed run: start it again (same command, same bytes)
             print(f"{shown(out)}: an unfinished generation (killed?); starting it again", file=sys.stderr)
             clear_folder(out)
+        _replace_dataset(out, args.force)
         _new_folder(out)
         meta = generate(map_path, out, config, workers=args.workers)
     counts = ", ".join(f"{split} {c['samples']} samples in {c['drives']} drives" for split, c in meta["counts"].items())
@@ -633,6 +663,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--test-segments", type=_int_in(1, 1000), default=6)
     p.add_argument("--wander", type=_non_negative_float, default=0.3, help="lateral wander amplitude, metres")
     p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--force", action="store_true", help="replace a dataset tridentnet wrote there before")
     p.set_defaults(func=cmd_dataset_fixture)
 
     p = sub.add_parser("map", help="inspect OSM maps")
@@ -670,6 +701,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="spread the training drives over the map and this many stretched copies of it (new junction "
                         "angles from the same streets); test drives stay on the map as it is (default: 0)")
     p.add_argument("--workers", type=_int_in(0, 256), default=0, help="processes (default: all cores)")
+    p.add_argument("--force", action="store_true", help="replace a dataset tridentnet wrote there before")
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("town", help="write a generated town as OSM XML (stop signs, signals, crossings)")

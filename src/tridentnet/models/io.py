@@ -94,7 +94,7 @@ def check_shapes(config: ModelConfig, shapes: dict[str, tuple[int, ...]], path: 
 
 
 def _metadata_json(meta: dict[str, str], key: str, path: Path) -> object:
-    return loads_json(meta[key], f"{shown(path)}: {key}")
+    return loads_json(meta[key], key)
 
 
 def read_loader_config(path: str | Path) -> dict | None:
