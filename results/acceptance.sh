@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
-# The acceptance runs of results/README.md: NominalScenes-sized and IntersectionScenes-sized sets generated from
+# The acceptance runs of results/notebook/learning.md: NominalScenes-sized and IntersectionScenes-sized sets generated from
 # the embedded Helsinki map (a sample every 8 frames), TridentNetV2-STPF, seeds 0..2 with the default recipe and
 # seed 0 with the reference recipe, each for its recipe's length (default: 4,900 steps in whole epochs; reference:
 # 35 epochs) or for EPOCHS epochs where given; every run evaluated on its test split, then the seeds aggregated.
 #   bash results/acceptance.sh [OUT] [EPOCHS]    (2-core CPU: ~1 min an epoch on the nominal set)
 # STRETCHED=1: the same test splits, four times the training drives, spread over the map and three stretched
-# copies of it (generate --warps 3 --train-samples; results/README.md, "Stretched maps"); ~4x the time an epoch
+# copies of it (generate --warps 3 --train-samples; results/notebook/learning.md, "Stretched maps"); ~4x the time an epoch
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-runs/acceptance}

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The recipe comparison and ablation of results/README.md: the README main job's data (4,000 Helsinki samples,
+# The recipe comparison and ablation of results/notebook/learning.md: the README main job's data (4,000 Helsinki samples,
 # a sample every 8 frames), TridentNetV2-STPF, 10 epochs, seed 0, each run evaluated on the test split.
 #   bash results/recipes.sh [OUT]        (about 6 minutes a run on 2 CPU cores, 11 runs)
 set -euo pipefail

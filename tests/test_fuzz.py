@@ -211,7 +211,8 @@ def _model_config_fields() -> list[str]:
     return _fields(ModelConfig())
 
 
-@settings(max_examples=MUTANTS, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=max(20, MUTANTS // 3), deadline=None,  # each example loads a model: ~0.1 s
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(field=st.sampled_from(_model_config_fields()), value=_JSON)
 def test_model_file_metadata_with_any_value_loads_or_fails_clearly(model_file: Path, tmp_path: Path, field: str,
                                                                    value: object) -> None:

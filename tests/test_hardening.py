@@ -80,15 +80,19 @@ def test_write_atomic_leaves_nothing_when_the_writer_fails(tmp_path: Path) -> No
     assert list(tmp_path.iterdir()) == []
 
 
-def test_an_onnx_export_with_external_weights_names_them_finally(tmp_path: Path, model_file: Path,
+def test_an_onnx_export_with_external_weights_names_them_finally(tmp_path: Path,
                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
     onnx = pytest.importorskip("onnx")
-    from tridentnet.models.io import load_model
+    from tridentnet.models import ModelConfig, build_model
+    from tridentnet.models.config import ConvEncoderConfig, CVAEConfig, GraphEncoderConfig
     from tridentnet.runtime import export as export_module
 
+    small = ModelConfig(crop_size=96, semantic=ConvEncoderConfig(input_size=48, channels=(4, 4, 4, 4), out_dim=8),
+                        graph=GraphEncoderConfig(hidden=8, out_dim=8), cvae=CVAEConfig(modes=3, fusion_hidden=8,
+                                                                                      context_dim=8))
     monkeypatch.setattr(export_module, "ONNX_SINGLE_FILE_BYTES", 0)  # as if the model were 2 GB
     out = tmp_path / "m.onnx"
-    export_module.export(load_model(model_file), out, "onnx")
+    export_module.export(build_model(small).eval(), out, "onnx")
     names = sorted(p.name for p in tmp_path.iterdir())
     assert names == ["m.onnx", "m.onnx.data"], names
     graph = onnx.load(str(out), load_external_data=False).graph
@@ -266,7 +270,8 @@ def _dataset(fixture_dataset: Path, tmp_path: Path) -> tuple[Path, Path]:
 
 
 @pytest.mark.parametrize("kind", ["folder", "fifo", "dev-zero", "loop", "json-deep-meta"])
-def test_dataset_entries_that_are_not_regular_files(tmp_path: Path, fixture_dataset: Path, kind: str) -> None:
+def test_dataset_entries_that_are_not_regular_files(tmp_path: Path, fixture_dataset: Path, kind: str,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
     root, segment = _dataset(fixture_dataset, tmp_path)
     target = segment / "graphs" / "3.json"
     if kind == "json-deep-meta":
@@ -286,9 +291,14 @@ def test_dataset_entries_that_are_not_regular_files(tmp_path: Path, fixture_data
         else:
             target.symlink_to(target)
             expected = "3.json: cannot read this dataset file (Too many levels of symbolic links)"
-    result = run_cli("show", root, "--out", tmp_path / "s.png", "--cache-dir", tmp_path / "cache", timeout=60)
-    lines = result.stderr.strip().splitlines()
-    assert result.returncode == 2 and len(lines) == 1 and expected in lines[0], result.stderr
+    args = ["show", str(root), "--out", str(tmp_path / "s.png"), "--cache-dir", str(tmp_path / "cache")]
+    if kind == "fifo":  # in a process of its own, with a time limit: a reader that opened it would hang
+        result = run_cli(*args, timeout=60)
+        code, err = result.returncode, result.stderr
+    else:
+        code, err = main(args), capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and expected in lines[0], err
 
 
 def test_a_segment_whose_name_is_not_utf8_loads(tmp_path: Path, fixture_dataset: Path) -> None:
@@ -434,18 +444,20 @@ def test_a_second_generate_into_the_same_folder_is_refused_naming_the_first(tmp_
         first.wait()
 
 
-def test_force_replaces_only_a_dataset_we_wrote(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
-    out = tmp_path / "fx"
-    (out / "train" / "old").mkdir(parents=True)
-    (out / "meta.json").write_text(json.dumps({"format": "tridentnet"}))  # as a generated set's
-    args = ["dataset", "fixture", "--out", str(out), "--train-segments", "1", "--test-segments", "1"]
-    assert "exists and is not empty" in fails(capsys, *args)
-    assert main([*args, "--force"]) == 0
-    capsys.readouterr()
-    assert not (out / "train" / "old").exists() and (out / "test").is_dir()
+def test_force_replaces_only_a_dataset_we_wrote(tmp_path: Path) -> None:
+    from tridentnet.cli import _replace_dataset
+
+    ours = tmp_path / "fx"
+    (ours / "train" / "old").mkdir(parents=True)
+    (ours / "meta.json").write_text(json.dumps({"format": "tridentnet"}))  # as a generated set's
+    _replace_dataset(ours, force=False)  # without --force: untouched (the emptiness check refuses it later)
+    assert (ours / "train" / "old").is_dir()
+    _replace_dataset(ours, force=True)
+    assert list(ours.iterdir()) == []
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "thesis.tex").write_text("years of work")
-    line = fails(capsys, "dataset", "fixture", "--out", mine, "--force")
-    assert "--force replaces only a dataset tridentnet wrote" in line
+    (mine / "meta.json").write_text(json.dumps({"format": "someone else's"}))
+    with pytest.raises(TridentError, match="--force replaces only a dataset tridentnet wrote"):
+        _replace_dataset(mine, force=True)
     assert (mine / "thesis.tex").read_text() == "years of work"

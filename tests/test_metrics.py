@@ -1,4 +1,4 @@
-"""Metrics against a naive per-sample NumPy loop (DESIGN §5, §6)."""
+"""Metrics against a naive per-sample NumPy loop (docs/design.md §5, §6)."""
 
 from __future__ import annotations
 

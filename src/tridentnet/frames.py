@@ -1,4 +1,4 @@
-"""Frame conventions and the one metre <-> pixel transform (DESIGN §6).
+"""Frame conventions and the one metre <-> pixel transform (docs/design.md §6).
 
 Ego frame: x forward, y left, metres, counter-clockwise yaw (REP-103).
 Semantic crop: S x S pixels at r m/px, ego at the centre, forward up, left to the left:

@@ -1,4 +1,4 @@
-"""Semantic classes of the local map (DESIGN §4) and conversion between colour images and class ids."""
+"""Semantic classes of the local map (docs/design.md §4) and conversion between colour images and class ids."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The authors' dataset layout (DESIGN §3): ``<root>/<split>/<segment>/{graphs,semantic,routed}/<j>.*``."""
+"""The authors' dataset layout (docs/design.md §3): ``<root>/<split>/<segment>/{graphs,semantic,routed}/<j>.*``."""
 
 from __future__ import annotations
 

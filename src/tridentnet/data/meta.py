@@ -1,4 +1,4 @@
-"""A dataset's conventions: read from ``meta.json`` at its root, else the authors' (DESIGN §3)."""
+"""A dataset's conventions: read from ``meta.json`` at its root, else the authors' (docs/design.md §3)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """The global-plan graph of a sample: P traversed + F planned nodes, and their feature codes per variant.
 
 Samples store node positions (P + F, 2) in the ego frame and per-node flags; the variant's feature codes
-(DESIGN §2: planned 0, traversed 1, stop-or-signal 2, crossing 3) are made at batch time, so one cache
+(docs/design.md §2: planned 0, traversed 1, stop-or-signal 2, crossing 3) are made at batch time, so one cache
 serves PF, STPF and STCPF.
 """
 

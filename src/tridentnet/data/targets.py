@@ -1,4 +1,4 @@
-"""Ground-truth waypoints from a segment's poses (DESIGN §3): densify at 0.2 m, keep points >= 3 m apart."""
+"""Ground-truth waypoints from a segment's poses (docs/design.md §3): densify at 0.2 m, keep points >= 3 m apart."""
 
 from __future__ import annotations
 

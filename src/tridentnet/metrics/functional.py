@@ -1,4 +1,4 @@
-"""Pure, batched metric functions (DESIGN §5). Every function returns per-sample values in float64, or in
+"""Pure, batched metric functions (docs/design.md §5). Every function returns per-sample values in float64, or in
 float32 on a device that has no float64 (Apple's MPS; ``devices.wide``); the metric classes sum them in float64.
 
 Shapes: B samples, K modes, H waypoints; trajectories are in metres in the ego frame.

@@ -1,4 +1,4 @@
-"""Reference baselines scored with the same metrics (DESIGN §5): constant velocity and follow the plan."""
+"""Reference baselines scored with the same metrics (docs/design.md §5): constant velocity and follow the plan."""
 
 from __future__ import annotations
 

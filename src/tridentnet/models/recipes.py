@@ -3,7 +3,7 @@
 A recipe fixes the model's numerical choices (bounds, plan scaling, loss balance), the optimiser's
 schedule and the training length. It is saved with the weights (``ModelConfig.recipe``) and reported by
 ``evaluate``. Every departure of ``default`` from ``reference`` is listed in docs/decisions.md and measured
-in results/README.md.
+in results/notebook/learning.md.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ RECIPES: dict[str, dict[str, Any]] = {
         # winner-takes-all modes with a mode classifier (mse_mode "closest", prior_ce_weight 1): alive, spread
         # modes, one of them drivable more often, which the drivable selection then drives; the gradients' norm
         # cut to 10 (grad_clip) stops the divergences and gives the displacement and DAC gains; the posterior taught
-        # the same nearest mode (posterior_ce_weight 1) keeps more modes alive at equal accuracy (results/README.md)
+        # the same nearest mode (posterior_ce_weight 1) keeps more modes alive at equal accuracy (results/notebook/learning.md)
         # the losing modes keep nine tenths of the mixture likelihood's gradient (ll_pull_floor 0.9): the pull
         # that closes the modes is a little weaker, and every one of the six acceptance runs passes every check
         "model": {"graph": {"position_scale": 10.0}, "cvae": {"bounds": "soft"},
@@ -36,12 +36,12 @@ RECIPES: dict[str, dict[str, Any]] = {
         "optim": {"schedule": "cosine", "grad_clip": 10.0},
         # each scene (crop, plan and trajectory together) turned by a uniform angle in +-3 degrees: displacement
         # and DAC_FULL gained on the intersection set (3 seeds) and the README main job's data (2 seeds); on the
-        # nominal set DAC_FULL held and ADE_FULL lost 0.09 m (3 seeds; results/README.md)
+        # nominal set DAC_FULL held and ADE_FULL lost 0.09 m (3 seeds; results/notebook/learning.md)
         "augment": {"rotation_deg": 3.0},
         # the cosine schedule annealed over 4,900 steps in whole epochs (15 on the intersection set, 8 on the
         # nominal set): twice as many gain a little displacement but shrink the modes towards one (spread 1.4 ->
         # 0.5 m and 0.91 -> 0.85 DAC_FULL at 35 epochs on the intersection set; 2.4 -> 1.3 m at 15 on the nominal
-        # set; results/README.md)
+        # set; results/notebook/learning.md)
         "steps": 4900,
     },
 }

@@ -1,4 +1,4 @@
-"""The true world of a map and its semantic raster (DESIGN §4 classes), rendered once at 0.2 m/px.
+"""The true world of a map and its semantic raster (docs/design.md §4 classes), rendered once at 0.2 m/px.
 
 OSM is coarse: the true road geometry is OSM's moved by a smooth random displacement field. Roads get
 widths from their lane counts, junctions a paved disc, dead ends a turning circle, urban roads sidewalks
