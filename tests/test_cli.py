@@ -183,7 +183,8 @@ def test_raster_baseline_trains_and_evaluates(fixture_dataset: Path, shared_cach
     assert "TridentNet (raster)" in capsys.readouterr().out
 
 
-def test_user_errors_are_one_line_without_traceback(tmp_path: Path, fixture_dataset: Path) -> None:
+def test_user_errors_are_one_line_without_traceback(tmp_path: Path, fixture_dataset: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
     not_ckpt = tmp_path / "x.ckpt"
     not_ckpt.write_bytes(b"not a checkpoint")
     other = tmp_path / "other.ckpt"
@@ -199,11 +200,20 @@ def test_user_errors_are_one_line_without_traceback(tmp_path: Path, fixture_data
     ]
     if not torch.cuda.is_available():
         cases.append(("train", "--data", str(fixture_dataset), "--accelerator", "gpu", "--out", str(tmp_path / "r")))
-    for args in cases:
-        result = run_cli(*args)
-        assert result.returncode == 2, (args, result.stderr)
-        lines = result.stderr.strip().splitlines()
-        assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in result.stderr, (args, result.stderr)
+    for i, args in enumerate(cases):
+        if i == 0:  # the first in a process of its own; the rest in this one (the same main, no torch import each)
+            result = run_cli(*args)
+            code, err = result.returncode, result.stderr
+        else:
+            capsys.readouterr()
+            try:
+                code = main(list(args))
+            except SystemExit as stop:
+                code = int(stop.code or 0)
+            err = capsys.readouterr().err
+        assert code == 2, (args, err)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in err, (args, err)
     assert not (tmp_path / "r").exists()  # nothing half-written for a bad dataset
 
 

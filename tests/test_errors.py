@@ -45,12 +45,29 @@ def _cases(tmp: Path, data: Path) -> list[tuple[str, list[str], str]]:
     ])
 
 
-def test_every_catalogue_row_is_one_clear_line(tmp_path: Path, fixture_dataset: Path) -> None:
-    for name, args, expected in _cases(tmp_path, fixture_dataset):
-        result = run_cli(*args)
-        lines = result.stderr.strip().splitlines()
-        assert result.returncode == 2, (name, result.stderr)
-        assert len(lines) == 1 and "Traceback" not in result.stderr, (name, result.stderr)
+def in_process(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
+    """``tridentnet ARGS`` in this process (a second of torch imports saved per case): exit code and stderr."""
+    from tridentnet.cli import main
+
+    capsys.readouterr()
+    try:
+        code = main(list(args))
+    except SystemExit as stop:  # argparse's own exit
+        code = int(stop.code or 0)
+    return code, capsys.readouterr().err
+
+
+def test_every_catalogue_row_is_one_clear_line(tmp_path: Path, fixture_dataset: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    for i, (name, args, expected) in enumerate(_cases(tmp_path, fixture_dataset)):
+        if i == 0:  # the first in a process of its own: what a user's shell sees, tracebacks included
+            result = run_cli(*args)
+            code, err = result.returncode, result.stderr
+        else:
+            code, err = in_process(capsys, *args)
+        lines = err.strip().splitlines()
+        assert code == 2, (name, err)
+        assert len(lines) == 1 and "Traceback" not in err, (name, err)
         assert expected in lines[0], (name, lines[0])
     assert not (tmp_path / "r").exists() and not (tmp_path / "g").exists()  # no work started, nothing written
     assert (tmp_path / "town.osm").read_text() == "<osm/>"  # not overwritten
