@@ -2,7 +2,7 @@
 """Set-up and the two jobs of the README, on a machine with nothing but Python 3.11 and pip.
 
     python3 tasks.py main   # make .venv, install, then: generate from the Helsinki map, train, evaluate
-    python3 tasks.py test   # make .venv, install, then: the whole test suite (extra args go to pytest)
+    python3 tasks.py test   # make .venv, install, then: ruff, mypy and the whole test suite (extra args: pytest only)
 
 The virtual environment is (re)installed whenever pyproject.toml changes.
 """
@@ -86,7 +86,22 @@ def verdict(report_path: Path) -> None:
 
 
 def test_job(extra: list[str]) -> None:
-    run(PY, "-m", "pytest", *extra)
+    """ruff, then mypy (in the background, beside the tests: about 40 s cold on two cores) and pytest. With
+    extra arguments (a single test file, -k ...) only pytest runs."""
+    if extra:
+        run(PY, "-m", "pytest", *extra)
+        return
+    run(PY, "-m", "ruff", "check", "src", "tests")
+    print(f"+ {PY} -m mypy (in the background)", flush=True)
+    mypy = subprocess.Popen([str(PY), "-m", "mypy"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    tests = subprocess.run([str(PY), "-m", "pytest"], cwd=ROOT)
+    types = mypy.communicate()[0]
+    print(types.strip(), flush=True)
+    if mypy.returncode:
+        sys.exit(f"tasks.py: mypy found errors (above); the tests exited {tests.returncode}")
+    if tests.returncode:
+        sys.exit(tests.returncode)
 
 
 def main() -> None:

@@ -155,8 +155,16 @@ def test_predict_command(fixture_dataset: Path, model_file: Path, tmp_path: Path
 
 @pytest.mark.parametrize("config", [ModelConfig(), None], ids=["default", "authors"])
 def test_onnx_export_runs_without_this_package(config: ModelConfig | None, authors_pth: Path,
-                                               tmp_path: Path) -> None:
+                                               tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Exported ONNX and TorchScript files give the network's outputs at any batch size. The authors' model is
+    exported as a model over 1.5 GB would be, its weights in m.onnx.data under that final name."""
     ort = pytest.importorskip("onnxruntime")
+    if config is None:
+        import onnx
+
+        from tridentnet.runtime import export as export_module
+
+        monkeypatch.setattr(export_module, "ONNX_SINGLE_FILE_BYTES", 0)
     if config is None:
         source = authors_pth
         net = tridentnet.load(authors_pth).net
@@ -171,6 +179,10 @@ def test_onnx_export_runs_without_this_package(config: ModelConfig | None, autho
     assert source.exists()
     onnx_file, ts_file = tmp_path / "m.onnx", tmp_path / "m.pt"
     assert main(["export", str(weights), "--out", str(onnx_file)]) == 0
+    if config is None:  # external weights, named finally (not after the temporary file the model was written to)
+        assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("m.onnx")) == ["m.onnx", "m.onnx.data"]
+        graph = onnx.load(str(onnx_file), load_external_data=False).graph
+        assert {e.value for t in graph.initializer for e in t.external_data if e.key == "location"} == {"m.onnx.data"}
     assert main(["export", str(weights), "--format", "torchscript", "--out", str(ts_file)]) == 0
     session = ort.InferenceSession(str(onnx_file), providers=["CPUExecutionProvider"])
     scripted = torch.jit.load(str(ts_file))

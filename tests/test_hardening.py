@@ -80,24 +80,8 @@ def test_write_atomic_leaves_nothing_when_the_writer_fails(tmp_path: Path) -> No
     assert list(tmp_path.iterdir()) == []
 
 
-def test_an_onnx_export_with_external_weights_names_them_finally(tmp_path: Path,
-                                                                monkeypatch: pytest.MonkeyPatch) -> None:
-    onnx = pytest.importorskip("onnx")
-    from tridentnet.models import ModelConfig, build_model
-    from tridentnet.models.config import ConvEncoderConfig, CVAEConfig, GraphEncoderConfig
-    from tridentnet.runtime import export as export_module
-
-    small = ModelConfig(crop_size=96, semantic=ConvEncoderConfig(input_size=48, channels=(4, 4, 4, 4), out_dim=8),
-                        graph=GraphEncoderConfig(hidden=8, out_dim=8), cvae=CVAEConfig(modes=3, fusion_hidden=8,
-                                                                                      context_dim=8))
-    monkeypatch.setattr(export_module, "ONNX_SINGLE_FILE_BYTES", 0)  # as if the model were 2 GB
-    out = tmp_path / "m.onnx"
-    export_module.export(build_model(small).eval(), out, "onnx")
-    names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == ["m.onnx", "m.onnx.data"], names
-    graph = onnx.load(str(out), load_external_data=False).graph
-    locations = {e.value for t in graph.initializer for e in t.external_data if e.key == "location"}
-    assert locations == {"m.onnx.data"}
+# An ONNX model whose weights would pass 1.5 GB keeps them in NAME.onnx.data under that final name:
+# tests/test_api.py::test_onnx_export_runs_without_this_package[authors] exports that way and runs the result.
 
 
 # ---- runs own their folders ------------------------------------------------------------------------------

@@ -16,7 +16,7 @@ class TridentError(Exception):
 _API = ("load", "read_sample", "Model", "Sample", "Prediction")
 
 
-def __getattr__(name: str):  # type: ignore[no-untyped-def]
+def __getattr__(name: str):
     """``tridentnet.load`` / ``read_sample`` / ``Model`` ... (tridentnet.api), imported on first use so that
     ``import tridentnet`` stays light."""
     if name in _API:

@@ -91,7 +91,7 @@ class Model:
             self._fast = FastGenerator(self.net, precision=precision, backend=backend)
 
     @property
-    def config(self):  # type: ignore[no-untyped-def]
+    def config(self):
         return self.net.config
 
     def __repr__(self) -> str:
@@ -131,7 +131,7 @@ class Model:
         if self.config.model != "tridentnet_v2":
             raise ValueError(f"predict takes graph-plan samples; {self.config.name} needs a rasterized plan")
         single = isinstance(sample, Sample)
-        samples = [sample] if single else list(sample)
+        samples: list[Sample] = [sample] if isinstance(sample, Sample) else list(sample)
         if not samples or not all(isinstance(s, Sample) for s in samples):
             raise ValueError("predict: expected a Sample or a non-empty list of Samples (tridentnet.read_sample)")
         batch = self._batch(samples)

@@ -139,7 +139,7 @@ def _replace_dataset(path: Path, force: bool) -> None:
 def cmd_params(args: argparse.Namespace) -> None:
     from tridentnet.models import ModelConfig, build_model, count_parameters
 
-    counts = {name: count_parameters(build_model(ModelConfig(model=name, variant=args.variant)))  # type: ignore[arg-type]
+    counts = {name: count_parameters(build_model(ModelConfig(model=name, variant=args.variant)))
               for name in ("tridentnet_v2", "tridentnet")}
     if args.json:
         print(json.dumps(counts))
@@ -320,7 +320,8 @@ def cmd_aggregate(args: argparse.Namespace) -> None:
 
     if args.json:
         _new_file(Path(args.json), "--json", args.force)
-    reports, seen = [], {}
+    reports: list[dict] = []
+    seen: dict[bytes, Path] = {}
     for path in map(Path, args.reports):
         data = read_bytes(path, "evaluation report")
         if data in seen:  # the same run twice would count as two seeds

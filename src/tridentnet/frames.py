@@ -59,7 +59,7 @@ def ego_to_image(xy: np.ndarray, size: int, resolution: float) -> tuple[np.ndarr
 def ego_to_pixel(xy: np.ndarray, size: int, resolution: float) -> tuple[np.ndarray, np.ndarray]: ...
 @overload
 def ego_to_pixel(xy: torch.Tensor, size: int, resolution: float) -> tuple[torch.Tensor, torch.Tensor]: ...
-def ego_to_pixel(xy, size, resolution):  # type: ignore[no-untyped-def]
+def ego_to_pixel(xy, size, resolution):
     """Pixel (row, col) of ego points ``xy`` (..., 2) in an S x S crop; computed in float64 (a torch tensor on a
     device without float64: float32).
 

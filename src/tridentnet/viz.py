@@ -39,7 +39,7 @@ def render_sample(
 ) -> Image.Image:
     """An RGB picture of one sample, ``scale`` times the crop's size; forward is up, left is left."""
     size = semantic.shape[0]
-    image = Image.fromarray(ids_to_colors(semantic)).resize((size * scale, size * scale), Image.NEAREST)
+    image = Image.fromarray(ids_to_colors(semantic)).resize((size * scale, size * scale), Image.Resampling.NEAREST)
     draw = ImageDraw.Draw(image)
 
     def points(xy: np.ndarray) -> list[tuple[float, float]]:

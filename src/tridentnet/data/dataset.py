@@ -223,7 +223,7 @@ class TrajectoryDataModule(L.LightningDataModule):
             batch_size=self.batch_size,
             shuffle=shuffle,
             num_workers=self.num_workers,
-            collate_fn=collate_batch,
+            collate_fn=collate_batch,  # type: ignore[arg-type]  # __getitems__ hands it one batched dict
             persistent_workers=self.num_workers > 0,
         )
 

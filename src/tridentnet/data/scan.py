@@ -80,7 +80,7 @@ def _scan_segment(scan: SplitScan, seg_id: int, segment: Segment, offset: float,
     scan.context += int(context.sum())
     scan.skipped_slow += int(slow.sum())
     scan.skipped_short += int((~slow & ~ok & ~context).sum())
-    for i in np.flatnonzero(~slow & ok & ~context):
+    for i in map(int, np.flatnonzero(~slow & ok & ~context)):
         xy, flags = plan_from_graph(graphs[i], config.traversed, config.planned, conventions.node_frame)
         if not np.isfinite(xy).all():
             raise TridentError(f"{segment.graph_path(segment.indices[i])}: a plan node with a non-finite position")

@@ -39,7 +39,9 @@ def lane_path(road_map: RoadMap, world: World, route: Route, config: DriveConfig
     """The ego's path (M, 2) in the true world, every STEP metres, and the arc position (N,) along it closest
     to each route node."""
     ways = road_map.way_by_id
-    centre, offsets, node_index = [], [], []
+    centre: list[np.ndarray] = []
+    offsets: list[np.ndarray] = []
+    node_index: list[int] = []
     for k, (a, b) in enumerate(zip(route.nodes[:-1], route.nodes[1:], strict=True)):
         way = ways[road_map.graph.edges[a, b]["way"]]
         pts = resample(road_map.node_xy([a, b]), STEP)

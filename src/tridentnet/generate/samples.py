@@ -45,7 +45,9 @@ class SampleConfig:
 def plan_nodes(road_map: RoadMap, route: Route, spacing: float) -> tuple[np.ndarray, list[set[str]], list[int]]:
     """Route nodes (N, 2) in OSM coordinates densified to <= spacing metres, their features, and the index of
     each original OSM node among them."""
-    pts, feats, index = [], [], []
+    pts: list[np.ndarray] = []
+    feats: list[set[str]] = []
+    index: list[int] = []
     xy = route.xy
     for k in range(len(route.nodes)):
         index.append(len(pts))

@@ -27,17 +27,19 @@ def _zero() -> torch.Tensor:
 class _SumMetric(Metric):
     """Sums per-sample values under fixed names; compute() divides by the sample count."""
 
+    count: torch.Tensor  # the number of samples seen (a torchmetrics state)
+
     full_state_update = False
     higher_is_better: bool | None = None
     names: tuple[str, ...] = ()
 
-    def __init__(self, **kwargs) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
         for name in self.names:
             self.add_state(name, default=_zero(), dist_reduce_fx="sum")
         self.add_state("count", default=_zero(), dist_reduce_fx="sum")
 
-    def _apply(self, fn, exclude_state=()):  # type: ignore[no-untyped-def, override]
+    def _apply(self, fn, exclude_state=()):
         """As torchmetrics moves states with the module, but never onto a device without float64."""
         target = fn(torch.zeros(1, device=self.device)).device
         keep = tuple(self.names) + ("count",) if not has_float64(target) else ()
@@ -60,7 +62,7 @@ class DisplacementErrors(_SumMetric):
     names = ("ade_full", "ade_half", "fde", "mde")
     higher_is_better = False
 
-    def update(self, pred: torch.Tensor, gt: torch.Tensor) -> None:  # type: ignore[override]
+    def update(self, pred: torch.Tensor, gt: torch.Tensor) -> None:
         self._accumulate(displacement_errors(pred, gt))
 
 
@@ -70,11 +72,11 @@ class DrivableAreaCompliance(_SumMetric):
     names = ("dac_full", "dac_half")
     higher_is_better = True
 
-    def __init__(self, resolution: float = 0.2, **kwargs) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, resolution: float = 0.2, **kwargs) -> None:
         super().__init__(**kwargs)
         self.resolution = resolution
 
-    def update(self, pred: torch.Tensor, semantic: torch.Tensor) -> None:  # type: ignore[override]
+    def update(self, pred: torch.Tensor, semantic: torch.Tensor) -> None:
         full, half = drivable_area_compliance(pred, semantic, self.resolution)
         self._accumulate({"dac_full": full, "dac_half": half})
 
@@ -82,13 +84,13 @@ class DrivableAreaCompliance(_SumMetric):
 class MultiModalErrors(_SumMetric):
     """minADE_k, minFDE_k, miss rate MR_k (min FDE over the top k > threshold) and mixture NLL."""
 
-    def __init__(self, ks: tuple[int, ...] = (1, 3, 12), miss_threshold: float = 2.0, **kwargs) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, ks: tuple[int, ...] = (1, 3, 12), miss_threshold: float = 2.0, **kwargs) -> None:
         self.ks = ks
         self.miss_threshold = miss_threshold
         self.names = tuple(f"{m}_{k}" for k in ks for m in ("min_ade", "min_fde", "miss_rate")) + ("nll",)
         super().__init__(**kwargs)
 
-    def update(  # type: ignore[override]
+    def update(
         self, means: torch.Tensor, covariances: torch.Tensor, probabilities: torch.Tensor, gt: torch.Tensor
     ) -> None:
         values: dict[str, torch.Tensor] = {"nll": mixture_nll(means, covariances, probabilities, gt)}

@@ -10,6 +10,8 @@ from tridentnet.models.config import ConvEncoderConfig, GraphEncoderConfig
 
 
 class ConvEncoder(nn.Module):
+    mean: torch.Tensor  # (1, C, 1, 1) buffers
+    std: torch.Tensor
     """uint8 image (B, C, S, S) -> embedding (B, out_dim)."""
 
     def __init__(self, config: ConvEncoderConfig) -> None:
@@ -60,6 +62,7 @@ def pil_bilinear(image: torch.Tensor, size: int) -> torch.Tensor:
 
 
 class GraphPlanEncoder(nn.Module):
+    input_scale: torch.Tensor  # buffer
     """Plan graph (B, P + F, 3) -> embedding (B, out_dim): m + softmax(QK^T / sqrt(C)) V, then an MLP."""
 
     def __init__(self, config: GraphEncoderConfig) -> None:

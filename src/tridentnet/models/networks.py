@@ -29,6 +29,8 @@ class Generation:
 
 
 class SemanticEncoder(nn.Module):
+    palette: torch.Tensor  # (C, 3) buffer
+    blocks: torch.Tensor  # (C^4, 3) buffer, or (0, 3)
     """Class-id crop (B, S, S) -> embedding (B, 1024): palette colours, resize, normalise, conv stack.
 
     With the area resize at exactly half size (the default 400 -> 200), colours, resize and normalisation are

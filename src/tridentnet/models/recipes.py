@@ -26,7 +26,8 @@ RECIPES: dict[str, dict[str, Any]] = {
         # winner-takes-all modes with a mode classifier (mse_mode "closest", prior_ce_weight 1): alive, spread
         # modes, one of them drivable more often, which the drivable selection then drives; the gradients' norm
         # cut to 10 (grad_clip) stops the divergences and gives the displacement and DAC gains; the posterior taught
-        # the same nearest mode (posterior_ce_weight 1) keeps more modes alive at equal accuracy (results/notebook/learning.md)
+        # the same nearest mode (posterior_ce_weight 1) keeps more modes alive at equal accuracy
+        # (results/notebook/learning.md)
         # the losing modes keep nine tenths of the mixture likelihood's gradient (ll_pull_floor 0.9): the pull
         # that closes the modes is a little weaker, and every one of the six acceptance runs passes every check
         "model": {"graph": {"position_scale": 10.0}, "cvae": {"bounds": "soft"},

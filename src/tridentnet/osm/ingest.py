@@ -13,6 +13,7 @@ from array import array
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+from typing import Any
 
 import networkx as nx
 import numpy as np
@@ -209,9 +210,9 @@ def read_map(path: str | Path) -> RoadMap:
     reader = _Reader()
     try:
         for obj in osmium.FileProcessor(str(path)).with_locations():
-            if obj.is_node():
+            if isinstance(obj, osmium.osm.Node):
                 reader.node(obj)
-            elif obj.is_way():
+            elif isinstance(obj, osmium.osm.Way):
                 reader.way(obj)
     except (RuntimeError, ValueError, osmium.InvalidLocationError) as err:  # libosmium's parse errors
         raise TridentError(f"{path}: not a readable OSM file ({type(err).__name__}: {str(err)[:200]})") from err
@@ -257,7 +258,7 @@ def _build(path: Path, reader: _Reader) -> RoadMap:
                 features.setdefault(r, set()).add(FEATURE_CROSSING)
     undirected = nx.Graph(graph.to_undirected())
     road_km = sum(d["length"] for _, _, d in undirected.edges(data=True)) / 1000.0
-    counts = dict(reader.counts)
+    counts: dict[str, Any] = dict(reader.counts)
     counts.update({
         "nodes": graph.number_of_nodes(),
         "edges": undirected.number_of_edges(),
@@ -282,7 +283,7 @@ def _build(path: Path, reader: _Reader) -> RoadMap:
     )
 
 
-def map_summary(road_map: RoadMap) -> dict[str, object]:
+def map_summary(road_map: RoadMap) -> dict[str, Any]:
     c = road_map.counts
     lo, hi = road_map.bounds()
     return {

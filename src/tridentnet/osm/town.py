@@ -102,7 +102,7 @@ def write_town(path: str | Path, config: TownConfig | None = None, force: bool =
     junction_ids: dict[tuple[int, int], int] = {}
     for key, xy in grid.items():
         arterial_cross = arterial_col[key[0]] and arterial_row[key[1]]
-        tags = {"highway": "traffic_signals"} if arterial_cross and degree.get(key, 0) >= 3 else {}
+        tags: dict[str, str] = {"highway": "traffic_signals"} if arterial_cross and degree.get(key, 0) >= 3 else {}
         counts["traffic_signals"] += bool(tags)
         junction_ids[key] = b.node(xy, tags)
 
@@ -121,7 +121,7 @@ def write_town(path: str | Path, config: TownConfig | None = None, force: bool =
             t = k / n
             xy = pa + (pc - pa) * t
             dist_a, dist_c = t * length, (1 - t) * length
-            tags: dict[str, str] = {}
+            tags = {}
             if min(dist_a, dist_c) < config.node_spacing * 0.9:
                 end = a if dist_a < dist_c else c
                 if minor_into_arterial.get(end) and degree.get(end, 0) >= 3:

@@ -7,6 +7,7 @@ machine. It reports; it never fails on timing.
 
 from __future__ import annotations
 
+import functools
 import json
 import statistics
 import tempfile
@@ -111,10 +112,10 @@ def bench_inference(net: TrajectoryGenerator, quick: bool, device: torch.device,
     out: dict[str, Any] = {}
     for batch_size in (1, 32):
         batch = {k: v.to(device) for k, v in example_batch(net.config, batch_size).items()}
-        fns: dict[str, Callable[[], Any]] = {"per-sample reference (eager)": lambda b=batch: reference(b),
-                                             "eager batched": lambda b=batch: eager_batched(b)}
+        fns: dict[str, Callable[[], Any]] = {"per-sample reference (eager)": functools.partial(reference, batch),
+                                             "eager batched": functools.partial(eager_batched, batch)}
         for name, f in fast.items():
-            fns[name] = lambda f=f, b=batch: f(b["semantic"], b["plan"])
+            fns[name] = functools.partial(f, batch["semantic"], batch["plan"])
         reps = repeats if batch_size == 1 else max(2, repeats // 10)
         out[f"batch{batch_size}"] = compare(fns, warmup=3, rounds=rounds, repeats=reps)
     return out
@@ -182,7 +183,7 @@ def bench_assembly(cache: SplitCache, variant: str, quick: bool) -> dict[str, fl
     return {"samples_per_s_per_core": 32 / statistics.median(times)}
 
 
-def bench_online(net: TrajectoryGenerator, quick: bool, backend: str, precision: str) -> dict[str, float]:
+def bench_online(net: TrajectoryGenerator, quick: bool, backend: str, precision: str) -> dict[str, Any]:
     """Latency of ``OnlineGenerator.step`` (pose -> plan graph, crop, 12 modes) along a route of a generated
     town, every 1 m; the world raster and the route are in memory, as in a car."""
     from tridentnet.api import Model

@@ -74,6 +74,7 @@ def export(net: TrajectoryGenerator, out: Path, fmt: str, force: bool = False) -
             program = torch.onnx.export(module, inputs, None, input_names=list(INPUTS), output_names=list(OUTPUTS),
                                         dynamic_shapes={"semantic": {0: batch}, "plan": {0: batch}},
                                         opset_version=OPSET, dynamo=True, verbose=False, optimize=True)
+        assert program is not None  # the dynamo exporter returns the program it built
         if weight_bytes < ONNX_SINGLE_FILE_BYTES:
             program.save(str(tmp), external_data=False)
         else:  # saved under the final name in a private folder, so the model file names its weights file rightly

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import copy
 import warnings
+from collections.abc import Callable
+from typing import Any
 
 import torch
 from torch import nn
@@ -87,7 +89,7 @@ class FastGenerator:
                         if isinstance(m, nn.Linear) and not name.startswith("cvae.") or name.startswith("cvae.fusion.")}
                 work = torch.ao.quantization.quantize_dynamic(work, spec, dtype=torch.qint8)
         module = _Generate(work).eval()
-        self.module: nn.Module | torch.jit.ScriptModule
+        self.module: Callable[[torch.Tensor, torch.Tensor], Any]
         if backend == "jit":
             with torch.no_grad(), warnings.catch_warnings():
                 warnings.simplefilter("ignore")

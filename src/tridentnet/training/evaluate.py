@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, cast
 
 import numpy as np
 import torch
@@ -39,6 +39,9 @@ BASELINES = ("follow the plan", "constant velocity")
 PRIOR_PICK = "prior arg-max"  # the same model driving the prior's most likely mode, beside a selection rule
 
 
+SelectionName = Literal["prior", "drivable"]
+
+
 def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int = 64, device: str = "cpu",
              cache_dir: Path | None = None, loader: LoaderConfig | None = None, precision: str = "fp32",
              backend: str = "eager", selection: str | None = None) -> dict[str, Any]:
@@ -50,7 +53,7 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
     model's arg-max trajectory is reported beside it (row "prior arg-max"), so the rule's effect is measured."""
     module = load_checkpoint(checkpoint, device)
     if selection is not None:
-        module.net.config = dataclasses.replace(module.net.config, selection=selection)
+        module.net.config = dataclasses.replace(module.net.config, selection=cast(SelectionName, selection))
     fast = None
     if (precision, backend) != ("fp32", "eager"):
         from tridentnet.runtime.fast import FastGenerator
@@ -71,7 +74,8 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
     prior: list[torch.Tensor] = []
     picks: list[torch.Tensor] = []
     spread: list[torch.Tensor] = []
-    loader_ = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=collate_batch)
+    loader_ = DataLoader(dataset, batch_size=batch_size, shuffle=False,
+                         collate_fn=collate_batch)  # type: ignore[arg-type]  # __getitems__: one batched dict
     with torch.inference_mode():
         for batch in tqdm(loader_, desc=f"evaluate {split}", unit="batch", disable=None):
             batch = {k: v.to(device) for k, v in batch.items()}
@@ -103,7 +107,7 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
     maneuver = np.asarray(cache.info.get("maneuver") or [""] * len(dataset))
     junction = np.asarray(cache.info.get("junction") or [""] * len(dataset))
     gt_y = values[GROUND_TRUTH]["final_y"]
-    results = {name: m.compute() for name, m in metrics.items()}
+    results: dict[str, dict[str, Any]] = {name: m.compute() for name, m in metrics.items()}
     for name in names:
         wrong, turns = wrong_side_rate(values[name]["final_y"], gt_y, maneuver)
         results[name]["wrong_side"] = wrong
@@ -209,7 +213,7 @@ def format_table(results: dict[str, dict[str, float]], columns: tuple[str, ...])
 
 def aggregate(reports: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
     """Mean and sample standard deviation over runs (seeds) of every scalar metric, per method."""
-    out: dict[str, dict[str, dict[str, float]]] = {}
+    out: dict[str, dict[str, dict[str, Any]]] = {}
     for name in reports[0]["results"]:
         rows = [r["results"][name] for r in reports if name in r["results"]]
         keys = [k for k, v in rows[0].items() if isinstance(v, int | float)]

@@ -159,7 +159,8 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     raw = load_tensors_file(path, "checkpoint")
     hparams = raw.get("hyper_parameters", {}) if isinstance(raw, dict) else {}
-    if hparams.get("kind") != CHECKPOINT_KIND or "state_dict" not in raw:
+    if not isinstance(raw, dict) or not isinstance(hparams, dict) or hparams.get("kind") != CHECKPOINT_KIND \
+            or "state_dict" not in raw:
         raise TridentError(f"{path}: not a tridentnet checkpoint")
     return raw
 

@@ -153,7 +153,7 @@ class RandomState(L.Callback):
     def state_dict(self) -> dict[str, Any]:
         kind, keys, pos, has_gauss, gauss = np.random.get_state()
         version, internal, py_gauss = random.getstate()
-        return {"torch": torch.get_rng_state(), "numpy": [kind, keys.tolist(), pos, has_gauss, gauss],
+        return {"torch": torch.get_rng_state(), "numpy": [kind, np.asarray(keys).tolist(), pos, has_gauss, gauss],
                 "python": [version, list(internal), py_gauss]}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -331,7 +331,7 @@ def _train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config
                                     "finished epoch (--resume it)") from exc
         raise
     finally:
-        for callback in trainer.callbacks:
+        for callback in getattr(trainer, "callbacks", []):  # set by Lightning at run time
             if isinstance(callback, CtrlCCallback):
                 callback.ctrl_c.restore()
     summary: dict[str, Any] = {"model": model.name, "epochs": trainer.current_epoch, "steps": trainer.global_step,

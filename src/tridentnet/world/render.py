@@ -161,7 +161,7 @@ def _markings(canvas: _Canvas, way: Way, pts: np.ndarray, config: WorldConfig) -
 
 
 def _junction_radii(road_map: RoadMap, config: WorldConfig) -> dict[int, float]:
-    width = {}
+    width: dict[int, float] = {}
     for way in road_map.ways:
         for n in way.nodes:
             width[n] = max(width.get(n, 0.0), road_width(way, config))
