@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import overload
 
 import numpy as np
 import torch
@@ -125,6 +126,12 @@ class Model:
         flags = torch.from_numpy(np.stack([np.asarray(s.plan_flags, np.uint8) for s in samples]))
         batch = {"semantic": semantic, "plan": plan_features(xy, flags, self.config.variant)}
         return {k: v.to(self.device) for k, v in batch.items()}
+
+    @overload
+    def predict(self, sample: Sample) -> Prediction: ...
+
+    @overload
+    def predict(self, sample: Sequence[Sample]) -> list[Prediction]: ...
 
     def predict(self, sample: Sample | Sequence[Sample]) -> Prediction | list[Prediction]:
         """The modes, their probabilities and the arg-max trajectory of one sample (or of a list of them)."""

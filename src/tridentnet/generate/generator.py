@@ -217,8 +217,9 @@ def _trim(segment: Path, keep: int) -> None:
         path.write_text(json.dumps(graph))
 
 
-def generate(map_path: Path, out: Path, config: GeneratorConfig, workers: int = 0) -> dict[str, Any]:
+def generate(map_path: str | Path, out: str | Path, config: GeneratorConfig, *, workers: int = 0) -> dict[str, Any]:
     """Write the dataset; returns its summary (also in meta.json)."""
+    map_path, out = Path(map_path), Path(out)
     if out.exists() and not is_empty_folder(out):
         raise TridentError(f"{out}: exists and is not empty; choose a new folder")
     road_map = read_map(map_path)

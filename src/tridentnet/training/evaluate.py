@@ -42,9 +42,9 @@ PRIOR_PICK = "prior arg-max"  # the same model driving the prior's most likely m
 SelectionName = Literal["prior", "drivable"]
 
 
-def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int = 64, device: str = "cpu",
-             cache_dir: Path | None = None, loader: LoaderConfig | None = None, precision: str = "fp32",
-             backend: str = "eager", selection: str | None = None) -> dict[str, Any]:
+def evaluate(checkpoint: str | Path, data: str | Path, *, split: str = "test", batch_size: int = 64,
+             device: str = "cpu", cache_dir: str | Path | None = None, loader: LoaderConfig | None = None,
+             precision: str = "fp32", backend: str = "eager", selection: str | None = None) -> dict[str, Any]:
     """The model, the two reference baselines and the ground truth itself (whose DAC is the ceiling) on a
     split: Table 1 and our metrics, drive-level 95 % bootstrap intervals, per-maneuver and per-junction
     breakdowns, the wrong-side rate on turns, and how the model uses its modes. ``precision`` / ``backend``
@@ -61,7 +61,7 @@ def evaluate(checkpoint: Path, data: Path, split: str = "test", batch_size: int 
         fast = FastGenerator(module.net, precision=precision, backend=backend)
     config = module.net.config
     loader = loader_for(config, loader or module.loader_config)  # the targets the model was trained on
-    cache = open_split(data, split, loader, cache_dir)
+    cache = open_split(Path(data), split, loader, Path(cache_dir) if cache_dir is not None else None)
     if config.model == "tridentnet" and not cache.info["has_raster"]:
         raise TridentError(f"{data}/{split}: the raster baseline needs routed/<j>.png in every segment")
     dataset = TrajectoryDataset(cache, config.variant)

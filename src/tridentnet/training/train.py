@@ -255,8 +255,8 @@ def _check_same_run(resume: Path, hparams: dict[str, Any], model: ModelConfig, o
                            f"{'; ...' if len(diff) > 3 else ''}); repeat the run's own options")
 
 
-def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig | None, config: TrainConfig,
-          loader: LoaderConfig | None = None, cache_dir: Path | None = None, resume: Path | None = None,
+def train(data: str | Path, out: str | Path, model: ModelConfig, optim: OptimConfig | None, config: TrainConfig, *,
+          loader: LoaderConfig | None = None, cache_dir: str | Path | None = None, resume: str | Path | None = None,
           extra_callbacks: list[Any] | None = None, augment: AugmentConfig | None = None) -> dict[str, Any]:
     """Train and return a summary (best checkpoint, its val metrics).
 
@@ -264,6 +264,9 @@ def train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig | None, 
     the CLI trains it; the authors' (no clip, no augmentation) for a custom config. An ``OptimConfig()`` passed
     in is used as it is: with ``recipe_model("default")`` that drops the recipe's gradient clip.
     """
+    data, out = Path(data), Path(out)
+    cache_dir = Path(cache_dir) if cache_dir is not None else None
+    resume = Path(resume) if resume is not None else None
     if optim is None:
         optim = recipe_optim(model.recipe)
     if augment is None:
