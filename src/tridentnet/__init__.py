@@ -9,8 +9,9 @@ authors' layout, targets, cache) -> ``models`` (TridentNetV2, TridentNet) -> ``m
 __version__ = "0.1.0"
 
 
-class TridentError(Exception):
-    """An error a user can cause (bad path, wrong layout, wrong checkpoint); the CLI prints it as one line."""
+from tridentnet.errors import TridentError
+
+__all__ = ["TridentError", "__version__", "load", "read_sample", "Model", "Sample", "Prediction"]
 
 
 _API = ("load", "read_sample", "Model", "Sample", "Prediction")

@@ -18,10 +18,10 @@ from typing import overload
 import numpy as np
 import torch
 
-from tridentnet import TridentError
 from tridentnet.data.layout import GRAPHS, SEMANTIC, read_graph, read_semantic
 from tridentnet.data.meta import META_FILE, Conventions, DatasetMeta
 from tridentnet.data.plan import PRESENT, plan_features, plan_from_graph
+from tridentnet.errors import TridentError
 from tridentnet.models import TrajectoryGenerator
 from tridentnet.semantic import PALETTE
 

@@ -11,8 +11,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import NoReturn
 
-from tridentnet import TridentError
 from tridentnet.data.meta import INCOMPLETE_MARK
+from tridentnet.errors import TridentError
 from tridentnet.files import (
     check_output,
     clear_folder,

@@ -15,7 +15,7 @@ import types
 import typing
 from typing import Any, TypeVar
 
-from tridentnet import TridentError
+from tridentnet.errors import TridentError
 
 T = TypeVar("T")
 MAX_SEQUENCE = 64  # the longest tuple any config holds (conv channels, ImageNet statistics) is 4

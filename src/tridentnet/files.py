@@ -24,7 +24,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from tridentnet import TridentError
+from tridentnet.errors import TridentError
 
 MAX_JSON_DEPTH = 64  # no file of ours nests deeper than 6; the authors' graphs nest 4
 MAX_JSON_BYTES = 64 * 1024 * 1024  # a sample JSON is ~10 KB, a report ~100 KB

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from tridentnet import TridentError
 from tridentnet.config import bounded, check_ranges
+from tridentnet.errors import TridentError
 
 
 @dataclass(frozen=True)

@@ -11,12 +11,12 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from tridentnet import TridentError
 from tridentnet.data.cache import build_cache, default_cache_dir
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.layout import find_splits
 from tridentnet.data.meta import DatasetMeta
 from tridentnet.data.plan import plan_features
+from tridentnet.errors import TridentError
 
 Batch = dict[str, torch.Tensor]
 

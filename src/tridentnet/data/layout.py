@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from tridentnet import TridentError
 from tridentnet.data.meta import refuse_unfinished
+from tridentnet.errors import TridentError
 from tridentnet.files import read_json, regular_file, shown
 from tridentnet.semantic import classify_colours
 

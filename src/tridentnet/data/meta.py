@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from tridentnet import TridentError
 from tridentnet.config import from_dict, to_dict
+from tridentnet.errors import TridentError
 from tridentnet.files import read_json
 
 META_FILE = "meta.json"

@@ -7,12 +7,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tridentnet import TridentError
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.layout import Segment, read_graph
 from tridentnet.data.meta import Conventions
 from tridentnet.data.plan import plan_from_graph
 from tridentnet.data.targets import segment_targets
+from tridentnet.errors import TridentError
 from tridentnet.frames import yaw_from_quaternion
 
 

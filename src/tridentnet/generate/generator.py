@@ -20,13 +20,14 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from tridentnet import TridentError, __version__
+from tridentnet import __version__
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.layout import find_segments
 from tridentnet.data.meta import INCOMPLETE_MARK, Conventions
 from tridentnet.data.scan import scan_segments
 from tridentnet.drive.config import DriveConfig
 from tridentnet.drive.simulator import simulate, tightest_radius_ahead
+from tridentnet.errors import TridentError
 from tridentnet.files import is_empty_folder, pool_worker_init
 from tridentnet.generate.samples import SampleConfig, drive_labels, road_raster, write_drive
 from tridentnet.interrupts import CtrlC

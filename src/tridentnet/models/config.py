@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from tridentnet import TridentError
 from tridentnet.config import bounded, check_ranges, from_dict, to_dict
+from tridentnet.errors import TridentError
 
 ModelName = Literal["tridentnet_v2", "tridentnet"]
 Variant = Literal["pf", "stpf", "stcpf"]

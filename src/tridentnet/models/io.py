@@ -10,8 +10,8 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save
 
-from tridentnet import TridentError
 from tridentnet.config import from_dict
+from tridentnet.errors import TridentError
 from tridentnet.files import loads_json, regular_file, shown, write_atomic
 from tridentnet.models.config import ModelConfig
 from tridentnet.models.networks import TrajectoryGenerator, build_model

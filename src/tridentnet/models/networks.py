@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from tridentnet import TridentError
+from tridentnet.errors import TridentError
 from tridentnet.models.config import ModelConfig
 from tridentnet.models.cvae import Modes, TrajectoryCVAE, cvae_loss
 from tridentnet.models.encoders import ConvEncoder, GraphPlanEncoder

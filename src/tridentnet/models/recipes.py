@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from tridentnet import TridentError
+from tridentnet.errors import TridentError
 from tridentnet.models.config import ModelConfig
 
 RECIPES: dict[str, dict[str, Any]] = {

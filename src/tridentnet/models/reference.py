@@ -8,7 +8,7 @@ from pathlib import Path
 
 import torch
 
-from tridentnet import TridentError
+from tridentnet.errors import TridentError
 from tridentnet.models.config import ModelConfig
 from tridentnet.models.io import load_tensors_file, refuse_non_finite
 from tridentnet.models.networks import TrajectoryGenerator, build_model

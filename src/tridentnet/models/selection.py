@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import torch
 
-from tridentnet import TridentError
 from tridentnet.compliance import off_road
+from tridentnet.errors import TridentError
 from tridentnet.models.config import SELECTIONS
 
 

@@ -19,7 +19,7 @@ import networkx as nx
 import numpy as np
 import osmium
 
-from tridentnet import TridentError
+from tridentnet.errors import TridentError
 from tridentnet.osm.projection import LocalFrame
 
 DRIVABLE = ("motorway", "trunk", "primary", "secondary", "tertiary", "unclassified", "residential", "service")

@@ -8,7 +8,7 @@ import networkx as nx
 import numpy as np
 from scipy.spatial import cKDTree
 
-from tridentnet import TridentError
+from tridentnet.errors import TridentError
 from tridentnet.osm.ingest import RoadMap
 
 MAX_SNAP_M = 50.0  # a lat/lon further than this from every road is 'off the map'

@@ -16,7 +16,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from tridentnet import TridentError
+from tridentnet.errors import TridentError
 from tridentnet.files import check_output, write_atomic
 from tridentnet.models import TrajectoryGenerator
 

@@ -26,7 +26,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from tridentnet import TridentError
+from tridentnet.errors import TridentError
 from tridentnet.models import Generation, TrajectoryGenerator
 from tridentnet.runtime.export import example_inputs
 

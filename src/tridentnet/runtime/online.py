@@ -19,9 +19,9 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial import cKDTree
 
-from tridentnet import TridentError
 from tridentnet.api import Model, Prediction, Sample
 from tridentnet.data.plan import plan_from_graph
+from tridentnet.errors import TridentError
 from tridentnet.frames import ego_to_map
 from tridentnet.generate.samples import SampleConfig, plan_graph, plan_nodes
 from tridentnet.osm.ingest import RoadMap

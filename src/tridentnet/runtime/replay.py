@@ -19,12 +19,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from tridentnet import TridentError
 from tridentnet.api import Model
 from tridentnet.config import from_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import open_split
 from tridentnet.data.meta import DatasetMeta
+from tridentnet.errors import TridentError
 from tridentnet.files import write_atomic
 from tridentnet.generate.samples import ROUTE_FILE, SampleConfig
 from tridentnet.metrics.functional import displacement_errors, drivable_area_compliance

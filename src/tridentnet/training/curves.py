@@ -8,7 +8,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from tridentnet import TridentError
+from tridentnet.errors import TridentError
 from tridentnet.files import write_atomic
 
 DEFAULT_METRICS = ("val/ade_full", "val/fde", "val/dac_full", "val/min_ade_12", "train/loss_epoch",

@@ -12,10 +12,10 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
-from tridentnet import TridentError
 from tridentnet.config import to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataset, collate_batch, open_split
+from tridentnet.errors import TridentError
 from tridentnet.metrics import TrajectoryMetrics
 from tridentnet.metrics.report import (
     PER_SAMPLE,

@@ -10,9 +10,9 @@ from typing import Any, Literal
 import lightning as L
 import torch
 
-from tridentnet import TridentError
 from tridentnet.config import bounded, from_dict, to_dict
 from tridentnet.data.config import LoaderConfig
+from tridentnet.errors import TridentError
 from tridentnet.metrics import TrajectoryMetrics
 from tridentnet.models import ModelConfig, TrajectoryGenerator, build_model
 from tridentnet.models.io import check_shapes, load_model, load_tensors_file, read_loader_config, refuse_non_finite

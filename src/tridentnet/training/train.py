@@ -19,10 +19,11 @@ from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger, Logger
 
-from tridentnet import TridentError, __version__
+from tridentnet import __version__
 from tridentnet.config import from_dict, to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataModule
+from tridentnet.errors import TridentError
 from tridentnet.files import LOCK_FILE, folder_lock, is_empty_folder, shown, write_json
 from tridentnet.interrupts import CtrlC
 from tridentnet.models import ModelConfig

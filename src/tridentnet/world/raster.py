@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from tridentnet import TridentError
+from tridentnet.errors import TridentError
 from tridentnet.files import read_bytes, regular_file, shown, write_atomic, write_text
 from tridentnet.osm.projection import LocalFrame
 from tridentnet.semantic import PALETTE
