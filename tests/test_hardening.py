@@ -151,7 +151,7 @@ def test_a_config_larger_than_its_tensors_is_refused_before_allocation(tmp_path:
         meta = f.metadata()
         tensors = {k: f.get_tensor(k) for k in f.keys()}
     config = json.loads(meta["tridentnet_config"])
-    config["graph"]["hidden"] = 16384  # in range, but 4 GB of weights the file does not hold
+    config["graph"]["hidden"] = 16384  # in range, but 85 M parameters the file does not hold
     config["semantic"]["out_dim"] = 8192
     path = _model_file(tmp_path / "big.safetensors", config, tensors)
     line = fails(capsys, "predict", "--checkpoint", path, "--sample", "none.json")
