@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 import zlib
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -341,6 +342,19 @@ def test_a_second_writer_of_a_folder_is_told_who_holds_it(tmp_path: Path) -> Non
         pass
 
 
+def _start_generate(out: Path, workers: int) -> subprocess.Popen[bytes]:
+    """A real `generate` of the Helsinki map, long enough to be caught in the middle."""
+    return subprocess.Popen([sys.executable, "-m", "tridentnet.cli", "generate", "--map", "helsinki", "--out",
+                             str(out), "--samples", "3000", "--workers", str(workers)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def _wait_for(condition: Callable[[], bool], seconds: float = 60) -> None:
+    deadline = time.monotonic() + seconds
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.1)
+
+
 def _children(pid: int) -> list[int]:
     out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout
     return [int(p) for p in out.split()]
@@ -348,21 +362,15 @@ def _children(pid: int) -> list[int]:
 
 def test_pool_workers_die_with_a_killed_parent(tmp_path: Path) -> None:
     out = tmp_path / "g"
-    proc = subprocess.Popen([sys.executable, "-m", "tridentnet.cli", "generate", "--map", "helsinki", "--out",
-                             str(out), "--samples", "3000", "--workers", "2"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = _start_generate(out, workers=2)
     try:
-        deadline = time.monotonic() + 60
-        while len(_children(proc.pid)) < 2 and time.monotonic() < deadline:
-            time.sleep(0.2)
+        _wait_for(lambda: len(_children(proc.pid)) >= 2)
         workers = _children(proc.pid)
         assert len(workers) >= 2, "the pool never started"
         time.sleep(2)
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
-        deadline = time.monotonic() + 10
-        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
-            time.sleep(0.2)
+        _wait_for(lambda: not any(_alive(w) for w in workers), seconds=10)
         assert not any(_alive(w) for w in workers), "a pool worker outlived its parent"
     finally:
         proc.kill()
@@ -411,13 +419,9 @@ def test_aggregate_refuses_the_same_report_twice(tmp_path: Path, capsys) -> None
 
 def test_a_second_generate_into_the_same_folder_is_refused_naming_the_first(tmp_path: Path) -> None:
     out = tmp_path / "g"
-    first = subprocess.Popen([sys.executable, "-m", "tridentnet.cli", "generate", "--map", "helsinki", "--out",
-                              str(out), "--samples", "3000", "--workers", "1"],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    first = _start_generate(out, workers=1)
     try:
-        deadline = time.monotonic() + 60
-        while not (out / ".tridentnet.lock").exists() and time.monotonic() < deadline:
-            time.sleep(0.1)
+        _wait_for((out / ".tridentnet.lock").exists)
         second = run_cli("generate", "--map", "helsinki", "--out", out, "--samples", "300", "--workers", "1")
         lines = second.stderr.strip().splitlines()
         assert second.returncode == 2 and len(lines) == 1, second.stderr

@@ -54,7 +54,7 @@ ONNX_SINGLE_FILE_BYTES = 1_500_000_000  # below ONNX's 2 GB protobuf limit, the 
 
 def export(net: TrajectoryGenerator, out: Path, fmt: str, force: bool = False) -> None:
     """Write the model to ``out`` through tridentnet.files.write_atomic (no half-written file under the final
-    name, no link followed). An ONNX model under 1.5 GB of weights (ours: 32 MB) is one self-contained file;
+    name, no link followed). An ONNX model under 1.5 GB of weights (ours: 46 MB) is one self-contained file;
     a larger one keeps its weights in ``out.data`` beside it, under that final name."""
     if fmt not in FORMATS:
         raise TridentError(f"unknown export format {fmt!r}; choose one of {', '.join(FORMATS)}")

@@ -27,7 +27,8 @@ NUM_CLASSES = len(PALETTE)
 GEOTIFF_SUFFIXES = (".tif", ".tiff", ".gtif")
 # The largest semantic map we decode: Pillow's own decompression-bomb limit (2 x Image.MAX_IMAGE_PIXELS, 179 M
 # pixels: a 2.7 km square at 0.2 m/px, ~0.5 GB as colours, 0.2 GB as class ids); the embedded Helsinki world is
-# 48 M. A larger city: coarser pixels, or tiles. The same bound holds for a GeoTIFF and for its reprojection.
+# 50 M (8,912 x 5,640). A larger city: coarser pixels, or tiles. The same bound holds for a GeoTIFF and for
+# its reprojection.
 def max_map_pixels() -> int:
     from PIL import Image
 
