@@ -2,7 +2,8 @@
 """Set-up and the two jobs of the README, on a machine with nothing but Python 3.11 and pip.
 
     python3 tasks.py main   # make .venv, install, then: generate from the Helsinki map, train, evaluate
-    python3 tasks.py test   # make .venv, install, then: ruff, mypy and the whole test suite (extra args: pytest only)
+    python3 tasks.py test   # make .venv, install, then: ruff, the layers contract, mypy and the whole test suite
+                            # (extra args: pytest only)
 
 The virtual environment is (re)installed whenever pyproject.toml changes.
 """
@@ -86,12 +87,13 @@ def verdict(report_path: Path) -> None:
 
 
 def test_job(extra: list[str]) -> None:
-    """ruff, then mypy (in the background, beside the tests: about 40 s cold on two cores) and pytest. With
-    extra arguments (a single test file, -k ...) only pytest runs."""
+    """ruff and the layers contract (lint-imports, pyproject.toml), then mypy (in the background, beside the tests:
+    about 40 s cold on two cores) and pytest. With extra arguments (a single test file, -k ...) only pytest runs."""
     if extra:
         run(PY, "-m", "pytest", *extra)
         return
     run(PY, "-m", "ruff", "check", "src", "tests")
+    run(BIN / "lint-imports")
     print(f"+ {PY} -m mypy (in the background)", flush=True)
     mypy = subprocess.Popen([str(PY), "-m", "mypy"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)

@@ -12,8 +12,8 @@ import torch
 
 from tridentnet.metrics import TrajectoryMetrics
 from tridentnet.models import ModelConfig
-from tridentnet.training.module import OptimConfig
-from tridentnet.training.train import TrainConfig, train
+from tridentnet.training.config import OptimConfig, TrainConfig
+from tridentnet.training.train import train
 
 
 class DumpState(L.Callback):

@@ -131,11 +131,11 @@ def test_predict_validates_its_inputs(model_file: Path) -> None:
            (ids, np.full((40, 2), np.nan, np.float32), flags, "finite"),
            (ids, xy, np.zeros(40, np.uint8), "no node is present")]
     for semantic, plan_xy, plan_flags, message in bad:
-        with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        with pytest.raises(tridentnet.TridentError, match=message.replace("(", r"\(").replace(")", r"\)")):
             model.predict(tridentnet.Sample(semantic, plan_xy, plan_flags))
-    with pytest.raises(ValueError, match="expected a Sample"):
+    with pytest.raises(tridentnet.TridentError, match="expected a Sample"):
         model.predict([])  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="graphs"):
+    with pytest.raises(tridentnet.TridentError, match="graphs"):
         tridentnet.read_sample("somewhere/12.png")
 
 

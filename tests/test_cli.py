@@ -270,35 +270,35 @@ def test_train_ll_modes_reaches_the_loss_and_the_recipe_name(monkeypatch: pytest
         return {"best_checkpoint": "", "epochs": 0, "steps": 0}
 
     monkeypatch.setattr(training, "train", record)
-    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--ll-modes", "closest"]) == 0
-    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run")]) == 0
-    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--ll-closest-from", "0.4"]) == 0
-    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--ll-closest-from", "0.3",
-                 "--ll-closest-ramp", "0.4"]) == 0
-    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--ll-pull-floor", "0.5"]) == 0
-    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--ll-modes", "all"]) == 0
-    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--recipe", "reference"]) == 0
+    run = ["train", "--data", str(tmp_path), "--out", str(tmp_path / "run")]
+    assert main([*run, "--loss.ll_modes", "closest"]) == 0
+    assert main(run) == 0
+    assert main([*run, "--loss.ll_closest_from", "0.4"]) == 0
+    assert main([*run, "--loss.ll-closest-from", "0.3", "--loss.ll_closest_ramp", "0.4"]) == 0
+    assert main([*run, "--loss.ll_pull_floor", "0.5"]) == 0
+    assert main([*run, "--loss.ll_modes", "all", "--loss.ll_pull_floor", "0"]) == 0
+    assert main([*run, "--recipe", "reference"]) == 0
     switched, plain, later, fading, weaker, paper, reference = seen
-    assert switched.loss.ll_modes == "closest" and switched.recipe == "default+ll_modes=closest"
+    # the default recipe trains the closest mode already: naming it changes nothing, and the name says nothing
+    assert switched.loss.ll_modes == "closest" and switched.recipe == "default"
     # the default recipe: the closest mode, the others keeping 0.9 of the pull from the first step; the paper's
-    # likelihood (every mode, the whole pull) with --ll-modes all, and in the reference recipe
+    # likelihood (every mode, the whole pull) with ll_modes all, and in the reference recipe
     assert (plain.loss.ll_modes, plain.loss.ll_closest_from, plain.loss.ll_pull_floor) == ("closest", 0, 0.9)
-    assert plain.recipe == "default" and paper.loss.ll_modes == "all" and paper.recipe == "default+ll_modes=all"
+    assert plain.recipe == "default" and paper.loss.ll_modes == "all"
+    assert paper.recipe == "default+loss.ll_modes=all+loss.ll_pull_floor=0.0"
     assert reference.loss.ll_modes == "all" and reference.recipe == "reference"
     assert later.loss.ll_modes == "closest" and later.loss.ll_closest_from == 0.4
-    assert later.recipe == "default+ll_closest_from=0.4"
+    assert later.recipe == "default+loss.ll_closest_from=0.4"
     assert fading.loss.ll_modes == "closest"
     assert (fading.loss.ll_closest_from, fading.loss.ll_closest_ramp) == (0.3, 0.4)
-    assert fading.recipe == "default+ll_closest_from=0.3+ll_closest_ramp=0.4" and later.loss.ll_closest_ramp == 0
+    assert fading.recipe == "default+loss.ll_closest_from=0.3+loss.ll_closest_ramp=0.4"
+    assert later.loss.ll_closest_ramp == 0
     assert (weaker.loss.ll_modes, weaker.loss.ll_closest_from, weaker.loss.ll_pull_floor) == ("closest", 0, 0.5)
-    assert weaker.recipe == "default+ll_pull_floor=0.5" and fading.loss.ll_pull_floor == 0.9
-    result = run_cli("train", "--data", str(tmp_path), "--ll-modes", "all", "--ll-closest-from", "0.4")
-    assert result.returncode != 0 and len(result.stderr.strip().splitlines()) == 1
-    result = run_cli("train", "--data", str(tmp_path), "--ll-modes", "all", "--ll-closest-ramp", "0.4")
-    assert result.returncode != 0 and len(result.stderr.strip().splitlines()) == 1
-    assert "--ll-closest-from" in result.stderr
-    result = run_cli("train", "--data", str(tmp_path), "--ll-modes", "all", "--ll-pull-floor", "0.5")
-    assert result.returncode != 0 and len(result.stderr.strip().splitlines()) == 1
+    assert weaker.recipe == "default+loss.ll_pull_floor=0.5" and fading.loss.ll_pull_floor == 0.9
+    for cut in ("--loss.ll_closest_from", "--loss.ll_closest_ramp", "--loss.ll_pull_floor"):
+        result = run_cli("train", "--data", str(tmp_path), "--recipe", "reference", cut, "0.4")
+        assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+        assert cut.lstrip("-") in result.stderr and "need loss.ll_modes closest" in result.stderr
 
 
 def test_curves_reads_a_resumed_run_and_plots_it(tmp_path: Path, trained: Path) -> None:

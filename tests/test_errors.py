@@ -22,11 +22,12 @@ def _cases(tmp: Path, data: Path) -> list[tuple[str, list[str], str]]:
     town = tmp / "town.osm"
     town.write_text("<osm/>")
     return [
-        ("train --lr -1", ["train", "--data", str(data), "--lr", "-1", "--out", str(tmp / "r")], "positive number"),
+        ("train --lr -1", ["train", "--data", str(data), "--lr", "-1", "--out", str(tmp / "r")],
+         "--optim.lr: expected a value > 0"),
         ("train --num-workers -1", ["train", "--data", str(data), "--num-workers", "-1", "--out", str(tmp / "r")],
-         "expected a whole number in 0..256"),
+         "--trainer.num_workers: expected a value >= 0 and <= 256"),
         ("train --precision bogus", ["train", "--data", str(data), "--precision", "bogus", "--out", str(tmp / "r")],
-         "invalid choice"),
+         "--trainer.precision: expected one of 64-true, 32-true"),
         ("train --strategy bogus", ["train", "--data", str(data), "--strategy", "bogus", "--accelerator", "cpu",
                                     "--out", str(tmp / "r")], "trainer"),
         ("train --limit-train-batches 0", ["train", "--data", str(data), "--limit-train-batches", "0",
@@ -74,10 +75,16 @@ def test_every_catalogue_row_is_one_clear_line(tmp_path: Path, fixture_dataset: 
 
 
 @pytest.mark.parametrize("text, value", [("1", 1), ("2", 2), ("0.5", 0.5), ("1.0", 1.0)])
-def test_limit_batches_reads_counts_and_fractions(text: str, value: float) -> None:
-    from tridentnet.cli import _batches
+def test_limit_batches_reads_counts_and_fractions(text: str, value: float, monkeypatch: pytest.MonkeyPatch,
+                                                  tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import tridentnet.training.train as training
+    from tridentnet.cli import main
 
-    got = _batches(text)
+    seen = []
+    monkeypatch.setattr(training, "train", lambda *args, **kwargs: seen.append(args[4]) or
+                        {"best_checkpoint": "", "epochs": 0, "steps": 0})
+    assert main(["train", "--data", str(tmp_path), "--limit-train-batches", text]) == 0
+    got = seen[0].limit_train_batches
     assert got == value and type(got) is type(value)  # "1" is one batch, "1.0" the whole epoch
 
 

@@ -12,9 +12,9 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from tridentnet.cli import main
 from tridentnet.models import build_model
+from tridentnet.models.fast import FastGenerator
 from tridentnet.models.recipes import recipe_model
 from tridentnet.runtime.bench import example_batch, forward_macs
-from tridentnet.runtime.fast import FastGenerator
 
 
 @pytest.fixture(scope="module")

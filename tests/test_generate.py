@@ -93,6 +93,22 @@ def _digest(root: Path) -> str:
     return h.hexdigest()
 
 
+# The bytes the generator and the fixture wrote before the house was rebuilt (issue 36), computed by that older
+# code on a 2-core AMD EPYC (AVX2). NumPy computes sin, cos and exp with other kernels where the CPU has AVX-512
+# (its SVML paths), which may round the last bit differently; there the digests are not pinned (yet) and the test
+# checks determinism alone. The package version is in meta.json: a new version changes the digest.
+PINNED = {
+    "avx2": {"generate": "316705264087033df1b83fbd4fdea4c8442655fccc64cb9639921a8ad611c84a",
+             "fixture": "395d3bd69b0ad8faf09899bf9b63a32925a1918f2c5d428b58bd1fade27e470d"},
+}
+
+
+def _numpy_kernels() -> str:
+    from numpy._core._multiarray_umath import __cpu_features__ as features
+
+    return "avx512" if features.get("AVX512_SKX") else "avx2" if features.get("AVX2") else "other"
+
+
 def test_same_seed_same_bytes(town: Path, tmp_path: Path) -> None:
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
     generate(town, a, preset_config("nominal", 60, seed=5), workers=2)
@@ -100,6 +116,20 @@ def test_same_seed_same_bytes(town: Path, tmp_path: Path) -> None:
     generate(town, c, preset_config("nominal", 60, seed=6), workers=2)
     assert _digest(a) == _digest(b)
     assert _digest(a) != _digest(c)
+    if _numpy_kernels() in PINNED:  # the same bytes as the code before the redesign wrote
+        assert _digest(a) == PINNED[_numpy_kernels()]["generate"]
+
+
+def test_the_fixture_writes_the_bytes_it_always_wrote(tmp_path: Path) -> None:
+    from tridentnet.data.fixture import FixtureConfig, write_fixture
+
+    config = FixtureConfig(splits={"train": 3, "test": 3}, arm=30.0, speed=10.0, stop_frames=3, seed=0)
+    write_fixture(tmp_path / "a", config)
+    write_fixture(tmp_path / "b", config)
+    assert _digest(tmp_path / "a") == _digest(tmp_path / "b")
+    if _numpy_kernels() not in PINNED:
+        pytest.skip(f"no digest pinned for NumPy's {_numpy_kernels()} kernels; determinism checked")
+    assert _digest(tmp_path / "a") == PINNED[_numpy_kernels()]["fixture"]
 
 
 def test_generate_refuses_a_non_empty_folder(town: Path, tmp_path: Path) -> None:

@@ -298,10 +298,11 @@ def test_a_segment_whose_name_is_not_utf8_loads(tmp_path: Path, fixture_dataset:
 # ---- arguments are checked at the edge ---------------------------------------------------------------------
 
 @pytest.mark.parametrize("args, expected", [
-    (["town", "--out", "t.osm", "--seed", "-1"], "expected a seed in 0..4294967295, got -1"),
-    (["generate", "--out", "g", "--seed", str(2**40)], "expected a seed in 0..4294967295"),
-    (["train", "--data", "d", "--position-scale", "0"], "expected a positive number, got 0"),
-    (["train", "--data", "d", "--kl-weight", "nan"], "argument --kl-weight: expected a finite number >= 0"),
+    (["town", "--out", "t.osm", "--seed", "-1"], "--seed: expected a whole number in 0..4,294,967,295, got -1"),
+    (["generate", "--out", "g", "--seed", str(2**40)], "--seed: expected a whole number in 0..4,294,967,295"),
+    (["train", "--data", "d", "--graph.position_scale", "0"], "--graph.position_scale: expected a value > 0"),
+    (["train", "--data", "d", "--loss.kl_weight", "nan"], "--loss.kl_weight: expected a finite number, got nan"),
+    (["train", "--data", "d", "--kl-weight", "1"], "did you mean --loss.kl_weight?"),
     (["show", "d", "--out", "x.xyz"], "x.xyz: show writes a PNG; name the file .png"),
 ])
 def test_arguments_out_of_range(tmp_path: Path, capsys, args: list[str], expected: str) -> None:  # type: ignore[no-untyped-def]
@@ -433,7 +434,7 @@ def test_a_second_generate_into_the_same_folder_is_refused_naming_the_first(tmp_
 
 
 def test_force_replaces_only_a_dataset_we_wrote(tmp_path: Path) -> None:
-    from tridentnet.cli import _replace_dataset
+    from tridentnet.cli.data import replace_dataset as _replace_dataset
 
     ours = tmp_path / "fx"
     (ours / "train" / "old").mkdir(parents=True)

@@ -222,7 +222,7 @@ def test_metrics_on_a_device_without_float64_compute_in_float32_and_sum_in_float
     """Apple's MPS has no float64: there per-sample values are float32 and the sums float64 on the CPU. The device
     is simulated by declaring the CPU float64-less; the means must match the float64 path."""
     from tridentnet.metrics import TrajectoryMetrics
-    from tridentnet.models.baselines import follow_plan
+    from tridentnet.metrics.baselines import follow_plan
 
     rng = np.random.default_rng(7)
     means, cov, probs, gt = (torch.from_numpy(a).float() for a in random_modes(rng, 40, 12, 10))

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
+from tridentnet.metrics.functional import gaussian_log_prob
 from tridentnet.models import ModelConfig, build_model, count_parameters
 from tridentnet.models.config import CVAEConfig, LossConfig
-from tridentnet.models.cvae import gaussian_log_prob
 from tridentnet.models.io import load_model, save_model
 
 
@@ -137,8 +137,7 @@ def test_soft_bounds_keep_a_gradient_where_the_reference_clamps() -> None:
 
 def test_recipes_differ_only_where_documented() -> None:
     from tridentnet.models.recipes import recipe_model, recipe_part
-    from tridentnet.training.augment import AugmentConfig
-    from tridentnet.training.module import OptimConfig
+    from tridentnet.training.config import AugmentConfig, OptimConfig
 
     ref, default = recipe_model("reference"), recipe_model("default")
     assert (ref.cvae.bounds, ref.graph.position_scale, ref.loss.mse_reduction) == ("hard", 1.0, "mean")
@@ -159,16 +158,15 @@ def test_a_saved_recipe_name_gives_its_base_recipes_training_settings(monkeypatc
     """train(optim=None, augment=None) trains as the model's recipe says: the base recipe of an ablation name, the
     authors' settings for a hand-made config."""
     from tridentnet.models import recipes
-    from tridentnet.training.augment import AugmentConfig
-    from tridentnet.training.module import OptimConfig
+    from tridentnet.training.config import AugmentConfig, OptimConfig, recipe_augment, recipe_optim
 
     monkeypatch.setitem(recipes.RECIPES, "turned", {**recipes.RECIPES["default"], "augment": {"rotation_deg": 4.0}})
-    assert recipes.recipe_augment("turned") == AugmentConfig(rotation_deg=4.0)
-    assert recipes.recipe_augment("turned+dropout=0.3") == AugmentConfig(rotation_deg=4.0)
-    assert recipes.recipe_augment("custom") == AugmentConfig()
-    assert recipes.recipe_augment("reference") == AugmentConfig()
-    assert recipes.recipe_optim("default+dropout=0.3") == OptimConfig(schedule="cosine", grad_clip=10.0)
-    assert recipes.recipe_optim("custom") == recipes.recipe_optim("reference") == OptimConfig()
+    assert recipe_augment("turned") == AugmentConfig(rotation_deg=4.0)
+    assert recipe_augment("turned+loss.kl_weight=0.3") == AugmentConfig(rotation_deg=4.0)
+    assert recipe_augment("custom") == AugmentConfig()
+    assert recipe_augment("reference") == AugmentConfig()
+    assert recipe_optim("default+dropout=0.3") == OptimConfig(schedule="cosine", grad_clip=10.0)  # an older name
+    assert recipe_optim("custom") == recipe_optim("reference") == OptimConfig()
     assert recipes.recipe_length("default") == (None, 4900) and recipes.recipe_length("reference") == (35, None)
 
 

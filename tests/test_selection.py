@@ -13,10 +13,10 @@ import torch
 
 from tridentnet.compliance import off_road
 from tridentnet.models import build_model
+from tridentnet.models.fast import FastGenerator
 from tridentnet.models.recipes import recipe_model
 from tridentnet.models.selection import select_modes
 from tridentnet.runtime.export import export
-from tridentnet.runtime.fast import FastGenerator
 from tridentnet.semantic import SemanticClass
 
 ROAD, SIDEWALK, GRASS, UNKNOWN = (int(c) for c in (SemanticClass.ROAD, SemanticClass.SIDEWALK,

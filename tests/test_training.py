@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from tridentnet.models.recipes import recipe_model
+from tridentnet.training.config import OptimConfig, TrainConfig
 from tridentnet.training.curves import read_curves
-from tridentnet.training.module import OptimConfig
-from tridentnet.training.train import TrainConfig, train
+from tridentnet.training.train import train
 
 
 class _Crash(L.Callback):
@@ -100,7 +100,7 @@ def test_a_run_carries_its_loader_config_and_provenance(fixture_dataset: Path, s
 def test_a_resumed_run_ends_bit_identical_to_an_uninterrupted_one(fixture_dataset: Path, shared_cache: Path,
                                                                   tmp_path: Path) -> None:
     """Shuffling and rotation augmentation draw from the global generators: their state travels in last.ckpt."""
-    from tridentnet.training.augment import AugmentConfig
+    from tridentnet.training.config import AugmentConfig
 
     def config(epochs: int) -> TrainConfig:
         return TrainConfig(epochs=epochs, batch_size=8, accelerator="cpu", devices="1", limit_train_batches=3,
@@ -176,7 +176,7 @@ def test_likelihood_cut_schedule() -> None:
         return TrajectoryModule.create(dataclasses.replace(config, loss=dataclasses.replace(config.loss, **loss)))
 
     modules = [variant(ll_modes="closest", ll_closest_from=0.4, ll_pull_floor=0.0),
-               variant(ll_modes="closest", ll_pull_floor=0.0), variant(ll_modes="all"),
+               variant(ll_modes="closest", ll_pull_floor=0.0), variant(ll_modes="all", ll_pull_floor=0.0),
                variant(ll_modes="closest", ll_closest_from=0.2, ll_closest_ramp=0.4, ll_pull_floor=0.0),
                variant(ll_modes="closest", ll_closest_from=0.2, ll_closest_ramp=0.4, ll_pull_floor=0.5),
                variant(ll_modes="closest", ll_pull_floor=0.5), TrajectoryModule.create(config)]

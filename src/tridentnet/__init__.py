@@ -6,10 +6,8 @@ authors' layout, targets, cache) -> ``models`` (TridentNetV2, TridentNet) -> ``m
 (Lightning) -> ``cli``.
 """
 
-__version__ = "0.1.0"
-
-
 from tridentnet.errors import TridentError
+from tridentnet.version import __version__
 
 __all__ = ["TridentError", "__version__", "load", "read_sample", "Model", "Sample", "Prediction"]
 

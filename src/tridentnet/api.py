@@ -63,7 +63,7 @@ def read_sample(path: str | Path, *, conventions: Conventions | None = None, tra
     loader reads (the dataset's meta.json gives the conventions, or pass ``conventions``)."""
     path = Path(path)
     if path.suffix != ".json" or path.parent.name != GRAPHS:
-        raise ValueError(f"{path}: expected a sample JSON at <segment>/{GRAPHS}/<j>.json")
+        raise TridentError(f"{path}: expected a sample JSON at <segment>/{GRAPHS}/<j>.json")
     if not path.is_file():
         raise TridentError(f"{path}: no such sample")
     conv = conventions or _meta_for(path).conventions
@@ -86,8 +86,8 @@ class Model:
         self.net = net.eval().to(device)
         self.device = torch.device(device)
         self._fast = None
-        if backend != "eager" or precision != "fp32":  # tridentnet.runtime.fast: a faster copy for predict
-            from tridentnet.runtime.fast import FastGenerator
+        if backend != "eager" or precision != "fp32":  # tridentnet.models.fast: a faster copy for predict
+            from tridentnet.models.fast import FastGenerator
 
             self._fast = FastGenerator(self.net, precision=precision, backend=backend)
 
@@ -103,20 +103,20 @@ class Model:
         size, nodes = cfg.crop_size, cfg.graph.nodes
         semantic = np.asarray(sample.semantic)
         if semantic.shape != (size, size):
-            raise ValueError(f"semantic: expected a ({size}, {size}) class-id crop, got shape {semantic.shape}")
+            raise TridentError(f"semantic: expected a ({size}, {size}) class-id crop, got shape {semantic.shape}")
         if semantic.dtype.kind not in "ui":
-            raise ValueError(f"semantic: expected integer class ids, got dtype {semantic.dtype}")
+            raise TridentError(f"semantic: expected integer class ids, got dtype {semantic.dtype}")
         if semantic.size and (semantic.min() < 0 or semantic.max() >= len(PALETTE)):
-            raise ValueError(f"semantic: class ids must lie in 0..{len(PALETTE) - 1}, found "
+            raise TridentError(f"semantic: class ids must lie in 0..{len(PALETTE) - 1}, found "
                              f"{int(semantic.min())}..{int(semantic.max())}")
         xy, flags = np.asarray(sample.plan_xy), np.asarray(sample.plan_flags)
         if xy.shape != (nodes, 2) or flags.shape != (nodes,):
-            raise ValueError(f"plan: expected plan_xy ({nodes}, 2) and plan_flags ({nodes},), got {xy.shape} and "
+            raise TridentError(f"plan: expected plan_xy ({nodes}, 2) and plan_flags ({nodes},), got {xy.shape} and "
                              f"{flags.shape}")
         if not np.isfinite(xy).all():
-            raise ValueError("plan_xy: every node position must be finite")
+            raise TridentError("plan_xy: every node position must be finite")
         if not (flags & PRESENT).any():
-            raise ValueError("plan_flags: no node is present; the model needs a plan")
+            raise TridentError("plan_flags: no node is present; the model needs a plan")
 
     def _batch(self, samples: Sequence[Sample]) -> dict[str, torch.Tensor]:
         for sample in samples:
@@ -136,11 +136,11 @@ class Model:
     def predict(self, sample: Sample | Sequence[Sample]) -> Prediction | list[Prediction]:
         """The modes, their probabilities and the arg-max trajectory of one sample (or of a list of them)."""
         if self.config.model != "tridentnet_v2":
-            raise ValueError(f"predict takes graph-plan samples; {self.config.name} needs a rasterized plan")
+            raise TridentError(f"predict takes graph-plan samples; {self.config.name} needs a rasterized plan")
         single = isinstance(sample, Sample)
         samples: list[Sample] = [sample] if isinstance(sample, Sample) else list(sample)
         if not samples or not all(isinstance(s, Sample) for s in samples):
-            raise ValueError("predict: expected a Sample or a non-empty list of Samples (tridentnet.read_sample)")
+            raise TridentError("predict: expected a Sample or a non-empty list of Samples (tridentnet.read_sample)")
         batch = self._batch(samples)
         with torch.inference_mode():
             gen = self._fast(batch["semantic"], batch["plan"]) if self._fast else self.net.generate(batch)
@@ -156,7 +156,7 @@ def load(path: str | Path, *, device: str | torch.device = "cpu", backend: str =
     """A model from our ``model.safetensors`` or Lightning ``.ckpt``, or from the authors' published
     ``state_dict`` (``.pth`` / ``.pt``, converted on the fly; ``tridentnet import-weights`` saves it).
     ``backend`` ("eager", "jit", "compile") and ``precision`` ("fp32", "bf16", "int8") choose how ``predict``
-    runs (``tridentnet.runtime.fast``; results/bench.md has their speed and accuracy)."""
+    runs (``tridentnet.models.fast``; results/bench.md has their speed and accuracy)."""
     path = Path(path)
     if not path.is_file():
         raise TridentError(f"{path}: no such model file")
@@ -164,6 +164,10 @@ def load(path: str | Path, *, device: str | torch.device = "cpu", backend: str =
         from tridentnet.models.reference import import_reference
 
         return Model(import_reference(path), device=device, backend=backend, precision=precision)
+    if path.suffix == ".safetensors":  # our model file: no Lightning, the network built once
+        from tridentnet.models.io import load_model
+
+        return Model(load_model(path), device=device, backend=backend, precision=precision)
     from tridentnet.training.module import load_checkpoint
 
     return Model(load_checkpoint(path).net, device=device, backend=backend, precision=precision)

@@ -4,5 +4,6 @@ of another kind, an argument out of range). The command line prints one as one l
 from __future__ import annotations
 
 
-class TridentError(Exception):
-    """An error a user can cause (bad path, wrong layout, wrong checkpoint); the CLI prints it as one line."""
+class TridentError(ValueError):
+    """An error a user can cause (bad path, wrong layout, wrong checkpoint, a sample of the wrong shape); the CLI
+    prints it as one line. A ``ValueError``, so that code catching a bad value the Python way catches it too."""

@@ -15,12 +15,11 @@ import shutil
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from tridentnet import __version__
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.layout import find_segments
 from tridentnet.data.meta import INCOMPLETE_MARK, Conventions
@@ -35,11 +34,13 @@ from tridentnet.maps import ODBL_NOTICE
 from tridentnet.osm.ingest import RoadMap, read_map
 from tridentnet.osm.planner import Planner, Route
 from tridentnet.osm.warp import random_stretch, warp_map
+from tridentnet.version import __version__
 from tridentnet.world.config import WorldConfig
 from tridentnet.world.render import build_world
 
 GENERATED_CONVENTIONS = Conventions(heading_offset_deg=0.0, node_frame="ego", channel_order="RGB")
-PRESETS = {"nominal": (6128, 2864), "intersection": (2924, 1506)}
+Preset = Literal["nominal", "intersection"]
+PRESETS = {"nominal": (6128, 2864), "intersection": (2924, 1506)}  # (train, test) samples, the paper's sets
 SPLITS = ("train", "test")
 
 

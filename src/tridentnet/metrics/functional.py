@@ -12,7 +12,15 @@ import torch
 
 from tridentnet.compliance import off_road
 from tridentnet.devices import has_float64, wide
-from tridentnet.models.cvae import gaussian_log_prob
+
+
+def gaussian_log_prob(y: torch.Tensor, mean: torch.Tensor, cov: torch.Tensor) -> torch.Tensor:
+    """log N(y; mean, cov) of bivariate Gaussians; y, mean (..., 2), cov (..., 2, 2) -> (...)."""
+    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
+    det = a * c - b * b
+    dx, dy = (y - mean).unbind(-1)
+    maha = (c * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / det
+    return -math.log(2.0 * math.pi) - 0.5 * torch.log(det) - 0.5 * maha
 
 
 def half_horizon(horizon: int) -> int:

@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 from tridentnet.config import bounded, check_ranges, from_dict, to_dict
 from tridentnet.errors import TridentError
 
 ModelName = Literal["tridentnet_v2", "tridentnet"]
 Variant = Literal["pf", "stpf", "stcpf"]
-MODEL_NAMES: tuple[str, ...] = ("tridentnet_v2", "tridentnet")
-VARIANTS: tuple[str, ...] = ("pf", "stpf", "stcpf")
-SELECTIONS: tuple[str, ...] = ("prior", "drivable")  # ModelConfig.selection (tridentnet.models.selection)
+Selection = Literal["prior", "drivable"]  # ModelConfig.selection (tridentnet.models.selection)
+MODEL_NAMES: tuple[str, ...] = get_args(ModelName)
+VARIANTS: tuple[str, ...] = get_args(Variant)
+SELECTIONS: tuple[str, ...] = get_args(Selection)
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -167,7 +168,7 @@ class ModelConfig:
     frame: Literal["ego", "authors"] = "ego"
     # which mode is the trajectory (tridentnet.models.selection): "prior", the prior's arg-max (the paper), or
     # "drivable", the most likely mode that stays off sidewalk and vegetation in the crop (the default recipe)
-    selection: Literal["prior", "drivable"] = "prior"
+    selection: Selection = "prior"
 
     def __post_init__(self) -> None:
         if self.model not in MODEL_NAMES:
@@ -179,6 +180,11 @@ class ModelConfig:
         if self.selection not in SELECTIONS:
             raise TridentError(f"unknown mode selection {self.selection!r}; choose one of {', '.join(SELECTIONS)}")
         check_ranges(self)
+        cut = {k: getattr(self.loss, k) for k in ("ll_closest_from", "ll_closest_ramp", "ll_pull_floor")}
+        if self.loss.ll_modes == "all" and any(cut.values()):
+            given = ", ".join(f"loss.{k} {v}" for k, v in cut.items() if v)
+            raise TridentError(f"{given}: cut the likelihood's pull on the losing modes; they need loss.ll_modes "
+                               "closest, not all")
         if self.cvae.var_min > self.cvae.var_max:
             raise TridentError(f"cvae.var_min {self.cvae.var_min} exceeds cvae.var_max {self.cvae.var_max}")
         for part in ("semantic", "raster"):

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from tridentnet.metrics.functional import gaussian_log_prob
 from tridentnet.models.config import CVAEConfig, LossConfig
 
 
@@ -30,15 +30,6 @@ def centre_and_bound(logits: torch.Tensor, limit: float, soft: bool) -> torch.Te
 def bound(raw: torch.Tensor, low: float, high: float, soft: bool) -> torch.Tensor:
     """raw into [low, high]: clamped (hard) or low + (high - low) * sigmoid(raw) (soft)."""
     return low + (high - low) * torch.sigmoid(raw) if soft else raw.clamp(low, high)
-
-
-def gaussian_log_prob(y: torch.Tensor, mean: torch.Tensor, cov: torch.Tensor) -> torch.Tensor:
-    """log N(y; mean, cov) of bivariate Gaussians; y, mean (..., 2), cov (..., 2, 2) -> (...)."""
-    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
-    det = a * c - b * b
-    dx, dy = (y - mean).unbind(-1)
-    maha = (c * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / det
-    return -math.log(2.0 * math.pi) - 0.5 * torch.log(det) - 0.5 * maha
 
 
 class TrajectoryCVAE(nn.Module):

@@ -43,7 +43,7 @@ def save_model(model: TrajectoryGenerator, path: str | Path, loader: dict | None
     """Weights, their config, the package version and (when given) the loader config that built the
     training targets, in one safetensors file (tridentnet.files.write_atomic). The metadata's JSON has sorted
     keys, so the same weights and config always give the same bytes."""
-    from tridentnet import __version__
+    from tridentnet.version import __version__
 
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     refuse_non_finite(tensors, Path(path))
@@ -124,9 +124,9 @@ def read_model_config(path: Path, meta: dict[str, str]) -> ModelConfig:
         raise TridentError(f"{shown(path)}: its tridentnet config is not valid ({err})") from err
 
 
-def load_model(path: str | Path) -> TrajectoryGenerator:
-    """A model file's network: its config checked, its tensor shapes checked against the config before
-    anything is allocated, its weights checked finite."""
+def read_weights(path: str | Path) -> tuple[ModelConfig, dict[str, torch.Tensor]]:
+    """A model file's config and tensors: the config checked, the tensor shapes checked against it before anything
+    is allocated, the weights checked finite. Builds no network."""
     path = Path(path)
     regular_file(path, "model file")
     try:
@@ -139,6 +139,12 @@ def load_model(path: str | Path) -> TrajectoryGenerator:
     except (OSError, SafetensorError) as err:
         raise TridentError(f"{shown(path)}: not a readable safetensors file ({err})") from err
     refuse_non_finite(tensors, path)
+    return config, tensors
+
+
+def load_model(path: str | Path) -> TrajectoryGenerator:
+    """A model file's network (``read_weights``), built once, in eval mode."""
+    config, tensors = read_weights(path)
     model = build_model(config)
     model.load_state_dict(tensors)
     return model.eval()

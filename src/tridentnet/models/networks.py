@@ -103,7 +103,7 @@ class TrajectoryGenerator(nn.Module):
         """h_m (B, 128) from the batch's plan and semantic crop.
 
         Mixed precision stops here: the encoders (nearly all the arithmetic) may run in bfloat16 (under
-        autocast, or converted by tridentnet.runtime.fast), the CVAE always runs in float32 — its waypoints
+        autocast, or converted by tridentnet.models.fast), the CVAE always runs in float32 — its waypoints
         are metres up to 30 m, which bfloat16's 8-bit mantissa would round to ~0.1 m (results/bench.md)."""
         plan = self._plan(batch)
         h_plan = self.plan_encoder(plan.to(self.plan_encoder_dtype))

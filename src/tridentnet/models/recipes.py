@@ -9,7 +9,7 @@ in results/notebook/learning.md.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Literal, get_args
 
 from tridentnet.errors import TridentError
 from tridentnet.models.config import ModelConfig
@@ -46,7 +46,9 @@ RECIPES: dict[str, dict[str, Any]] = {
         "steps": 4900,
     },
 }
-RECIPE_NAMES = tuple(RECIPES)
+RecipeName = Literal["reference", "default"]
+RECIPE_NAMES: tuple[str, ...] = get_args(RecipeName)
+assert set(RECIPE_NAMES) == set(RECIPES)
 
 
 def _replace(config: Any, changes: dict[str, Any]) -> Any:
@@ -90,17 +92,3 @@ def recipe_length(name: str) -> tuple[int | None, int | None]:
     recipe = _recipe(name)
     return recipe.get("epochs"), recipe.get("steps")
 
-
-def recipe_augment(recipe: str) -> Any:
-    """The training augmentation of a saved recipe name: its base recipe's; none for a hand-made config."""
-    from tridentnet.training.augment import AugmentConfig
-
-    return saved_recipe_part(recipe, "augment", AugmentConfig())
-
-
-def recipe_optim(recipe: str) -> Any:
-    """The optimiser settings of a saved recipe name (schedule, gradient clip): its base recipe's; the authors'
-    (constant rate, no clip) for a hand-made config."""
-    from tridentnet.training.module import OptimConfig
-
-    return saved_recipe_part(recipe, "optim", OptimConfig())

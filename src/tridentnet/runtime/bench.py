@@ -21,8 +21,8 @@ import torch
 
 from tridentnet.data.dataset import SplitCache, TrajectoryDataset
 from tridentnet.models import ModelConfig, TrajectoryGenerator, build_model
+from tridentnet.models.fast import FastGenerator
 from tridentnet.models.recipes import recipe_model
-from tridentnet.runtime.fast import FastGenerator
 
 
 def forward_macs(config: ModelConfig) -> int:
@@ -124,8 +124,8 @@ def bench_inference(net: TrajectoryGenerator, quick: bool, device: torch.device,
 def bench_training(config: ModelConfig, quick: bool, precision: str, cache: SplitCache) -> dict[str, float]:
     """Samples per second of Adam steps at batch 32 with the loader's batched reads from a memory-mapped cache
     and the recipe's augmentation and gradient clip, as a training step runs them."""
-    from tridentnet.models.recipes import recipe_augment, recipe_optim
     from tridentnet.training.augment import augment_batch
+    from tridentnet.training.config import recipe_augment, recipe_optim
 
     torch.manual_seed(0)
     augment, clip = recipe_augment(config.recipe), recipe_optim(config.recipe).grad_clip

@@ -12,6 +12,7 @@ import os
 import tempfile
 import warnings
 from pathlib import Path
+from typing import Literal, get_args
 
 import torch
 from torch import nn
@@ -19,10 +20,12 @@ from torch import nn
 from tridentnet.errors import TridentError
 from tridentnet.files import check_output, write_atomic
 from tridentnet.models import TrajectoryGenerator
+from tridentnet.models.fast import example_inputs
 
 INPUTS = ("semantic", "plan")
 OUTPUTS = ("modes", "covariances", "probabilities", "trajectory")
-FORMATS = ("onnx", "torchscript")
+ExportFormat = Literal["onnx", "torchscript"]
+FORMATS: tuple[str, ...] = get_args(ExportFormat)
 OPSET = 18
 
 
@@ -38,15 +41,6 @@ class ExportedGenerator(nn.Module):
     def forward(self, semantic: torch.Tensor, plan: torch.Tensor) -> tuple[torch.Tensor, ...]:
         gen = self.net.generate_from_context(self.net.context({"semantic": semantic, "plan": plan}), semantic)
         return gen.means, gen.covariances, gen.probabilities, gen.trajectory
-
-
-def example_inputs(net: TrajectoryGenerator, batch: int = 2) -> tuple[torch.Tensor, torch.Tensor]:
-    g = torch.Generator().manual_seed(0)
-    size, nodes = net.config.crop_size, net.config.graph.nodes
-    semantic = torch.randint(0, 6, (batch, size, size), generator=g, dtype=torch.uint8)
-    plan = torch.cat([torch.randn(batch, nodes, 2, generator=g) * 20, torch.randint(0, 3, (batch, nodes, 1),
-                                                                                  generator=g).float()], -1)
-    return semantic, plan
 
 
 ONNX_SINGLE_FILE_BYTES = 1_500_000_000  # below ONNX's 2 GB protobuf limit, the weights stay inside the file

@@ -88,13 +88,13 @@ class OnlineGenerator:
                    ) -> OnlineGenerator:
         """Everything read from disk once, before the first step: the model (``.safetensors``, ``.ckpt`` or the
         authors' ``.pth``), the OSM map and the semantic map (a GeoTIFF in any CRS, or a PNG with its world file)."""
-        import tridentnet
+        from tridentnet.api import load
         from tridentnet.osm.ingest import read_map
         from tridentnet.world.raster import read_semantic_map
 
         road_map = read_map(osm)
         raster = read_semantic_map(semantic, road_map.frame, bounds=road_map.bounds())
-        return cls(tridentnet.load(model, backend=backend, precision=precision), road_map, raster,
+        return cls(load(model, backend=backend, precision=precision), road_map, raster,
                    start=start, destination=destination, config=config)
 
     def _set_route(self, route: Route) -> None:
@@ -137,7 +137,7 @@ class OnlineGenerator:
         start = time.perf_counter()
         pose, gps = np.asarray(pose, np.float64), np.asarray(gps, np.float64)
         if pose.shape != (3,) or gps.shape != (2,) or not (np.isfinite(pose).all() and np.isfinite(gps).all()):
-            raise ValueError("step: expected a finite pose (x, y, yaw) and gps (x, y) in the map frame")
+            raise TridentError("step: expected a finite pose (x, y, yaw) and gps (x, y) in the map frame")
         s, off_route = self._track(gps)
         replanned = False
         if off_route > self.config.replan_distance_m:

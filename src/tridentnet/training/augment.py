@@ -11,24 +11,13 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from tridentnet.config import bounded
-
-
-@dataclass(frozen=True)
-class AugmentConfig:
-    # each training sample is turned by a uniform angle in +-this (0: off)
-    rotation_deg: float = bounded(0.0, 0, 180)
-    # standard deviation (metres, in x and in y) of the plan's random offset (0: off)
-    plan_shift_m: float = bounded(0.0, 0, 100)
-    # the plan alone is turned about the ego by a uniform angle in +-this (0: off)
-    plan_rotation_deg: float = bounded(0.0, 0, 180)
+from tridentnet.training.config import AugmentConfig
 
 
 def rotate_points(xy: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:

@@ -143,6 +143,8 @@ def plot_curves(runs: list[Curves], out: Path, metrics: tuple[str, ...] = DEFAUL
     fig.tight_layout()
     try:
         write_atomic(out, lambda tmp: fig.savefig(tmp, dpi=110), force=force, what="the plot")
+    except TridentError:  # the writer's own refusal (exists, a link, ...), as it is
+        raise
     except ValueError as err:  # a suffix matplotlib cannot write
         raise TridentError(f"{out}: {err}") from err
     finally:

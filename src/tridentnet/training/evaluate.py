@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, cast
 
@@ -17,6 +19,7 @@ from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataset, collate_batch, open_split
 from tridentnet.errors import TridentError
 from tridentnet.metrics import TrajectoryMetrics
+from tridentnet.metrics.baselines import constant_velocity, follow_plan
 from tridentnet.metrics.report import (
     PER_SAMPLE,
     bootstrap_ci,
@@ -26,7 +29,7 @@ from tridentnet.metrics.report import (
     turn_fraction,
     wrong_side_rate,
 )
-from tridentnet.models.baselines import constant_velocity, follow_plan
+from tridentnet.models import Generation
 from tridentnet.training.module import load_checkpoint, loader_for
 
 PAPER_COLUMNS = ("ade_full", "ade_half", "fde", "mde", "dac_full", "dac_half")
@@ -48,17 +51,18 @@ def evaluate(checkpoint: str | Path, data: str | Path, *, split: str = "test", b
     """The model, the two reference baselines and the ground truth itself (whose DAC is the ceiling) on a
     split: Table 1 and our metrics, drive-level 95 % bootstrap intervals, per-maneuver and per-junction
     breakdowns, the wrong-side rate on turns, and how the model uses its modes. ``precision`` / ``backend``
-    run the model through a fast inference path (tridentnet.runtime.fast) instead of the eager float32 net.
+    run the model through a fast inference path (tridentnet.models.fast) instead of the eager float32 net.
     ``selection`` overrides the checkpoint's mode selection; under any rule but the prior's arg-max the same
     model's arg-max trajectory is reported beside it (row "prior arg-max"), so the rule's effect is measured."""
     module = load_checkpoint(checkpoint, device)
     if selection is not None:
         module.net.config = dataclasses.replace(module.net.config, selection=cast(SelectionName, selection))
-    fast = None
+    generator: Callable[[dict[str, torch.Tensor]], Generation] = module.net.generate
     if (precision, backend) != ("fp32", "eager"):
-        from tridentnet.runtime.fast import FastGenerator
+        from tridentnet.models.fast import FastGenerator
 
         fast = FastGenerator(module.net, precision=precision, backend=backend)
+        generator = lambda batch: fast(batch["semantic"], batch["plan"])  # noqa: E731
     config = module.net.config
     loader = loader_for(config, loader or module.loader_config)  # the targets the model was trained on
     cache = open_split(Path(data), split, loader, Path(cache_dir) if cache_dir is not None else None)
@@ -67,22 +71,47 @@ def evaluate(checkpoint: str | Path, data: str | Path, *, split: str = "test", b
     dataset = TrajectoryDataset(cache, config.variant)
     if len(dataset) == 0:
         raise TridentError(f"{data}/{split}: {cache.why_empty()}")
-    resolution = cache.resolution
     names = (config.name, *((PRIOR_PICK,) if config.selection != "prior" else ()), *BASELINES, GROUND_TRUTH)
+    scored = score_split(generator, dataset, loader, names, cache.resolution, batch_size=batch_size, device=device,
+                         desc=f"evaluate {split}")
+    report = {"checkpoint": str(checkpoint), "data": str(data), "split": split, "samples": len(dataset),
+              "drives": int(len(np.unique(cache.info["segment"]))), "recipe": config.recipe,
+              "selection": config.selection, "model": config.to_dict(), "loader": to_dict(loader),
+              "inference": {"precision": precision, "backend": backend}}
+    return {**report, **summarize(scored, cache.info, len(dataset))}
+
+
+@dataclass
+class Scored:
+    """What the prediction loop collects on a split, row by row (the model, the prior's pick, the baselines, the
+    ground truth) and for the model's modes."""
+
+    metrics: dict[str, TrajectoryMetrics]  # the accumulated Table 1 metrics of each row
+    values: dict[str, dict[str, np.ndarray]]  # per row, each per-sample value (N,)
+    probabilities: torch.Tensor  # (N, K) the prior
+    picks: torch.Tensor  # (N,) the mode each sample drives
+    spread: torch.Tensor  # (N,) how far apart the modes end, metres
+
+
+def score_split(generator: Callable[[dict[str, torch.Tensor]], Generation], dataset: TrajectoryDataset,
+                loader: LoaderConfig, names: tuple[str, ...], resolution: float, *, batch_size: int, device: str,
+                desc: str) -> Scored:
+    """The prediction loop: ``generator`` (the model, eager or fast) and the reference rows on every batch."""
+    model = names[0]
     metrics = {name: TrajectoryMetrics(resolution).to(device) for name in names}
     samples: dict[str, list[dict[str, np.ndarray]]] = {name: [] for name in names}
     prior: list[torch.Tensor] = []
     picks: list[torch.Tensor] = []
     spread: list[torch.Tensor] = []
-    loader_ = DataLoader(dataset, batch_size=batch_size, shuffle=False,
+    batches = DataLoader(dataset, batch_size=batch_size, shuffle=False,
                          collate_fn=collate_batch)  # type: ignore[arg-type]  # __getitems__: one batched dict
     with torch.inference_mode():
-        for batch in tqdm(loader_, desc=f"evaluate {split}", unit="batch", disable=None):
+        for batch in tqdm(batches, desc=desc, unit="batch", disable=None):
             batch = {k: v.to(device) for k, v in batch.items()}
-            gen = fast(batch["semantic"], batch["plan"]) if fast else module.net.generate(batch)
+            gen = generator(batch)
             target, semantic = batch["target"], batch["semantic"]
             predictions = {
-                config.name: gen.trajectory,
+                model: gen.trajectory,
                 "follow the plan": follow_plan(batch["plan_xy"], batch["plan_flags"], loader.traversed,
                                                loader.horizon, loader.spacing),
                 "constant velocity": constant_velocity(batch["history"], loader.horizon, loader.spacing),
@@ -91,8 +120,7 @@ def evaluate(checkpoint: str | Path, data: str | Path, *, split: str = "test", b
             if PRIOR_PICK in names:
                 best = gen.probabilities.argmax(-1)  # (B,)
                 predictions[PRIOR_PICK] = gen.means[torch.arange(len(best), device=best.device), best]
-            metrics[config.name].update(gen.trajectory, target, semantic, gen.means, gen.covariances,
-                                        gen.probabilities)
+            metrics[model].update(gen.trajectory, target, semantic, gen.means, gen.covariances, gen.probabilities)
             for name in names[1:]:
                 metrics[name].update(predictions[name], target, semantic)
             for name, pred in predictions.items():
@@ -101,33 +129,30 @@ def evaluate(checkpoint: str | Path, data: str | Path, *, split: str = "test", b
             picks.append(gen.chosen.cpu())
             ends = gen.means[:, :, -1]  # (B, K, 2): how far apart the modes end
             spread.append(torch.cdist(ends, ends).mean((-2, -1)).cpu())
-    values = {name: {k: np.concatenate([b[k] for b in batches]) for k in batches[0]}
-              for name, batches in samples.items()}
-    drives = np.asarray(cache.info["segment"])
-    maneuver = np.asarray(cache.info.get("maneuver") or [""] * len(dataset))
-    junction = np.asarray(cache.info.get("junction") or [""] * len(dataset))
+    values = {name: {k: np.concatenate([b[k] for b in rows]) for k in rows[0]} for name, rows in samples.items()}
+    return Scored(metrics, values, torch.cat(prior), torch.cat(picks), torch.cat(spread))
+
+
+def summarize(scored: Scored, info: dict[str, Any], n: int) -> dict[str, Any]:
+    """The report's results from what the loop collected: Table 1 and ours per row, drive-level intervals, the
+    wrong-side rate on turns, breakdowns by maneuver and junction, and how the model uses its modes."""
+    names, values = tuple(scored.values), scored.values
+    drives = np.asarray(info["segment"])
+    maneuver = np.asarray(info.get("maneuver") or [""] * n)
+    junction = np.asarray(info.get("junction") or [""] * n)
     gt_y = values[GROUND_TRUTH]["final_y"]
-    results: dict[str, dict[str, Any]] = {name: m.compute() for name, m in metrics.items()}
+    results: dict[str, dict[str, Any]] = {name: m.compute() for name, m in scored.metrics.items()}
+    turns = 0
     for name in names:
         wrong, turns = wrong_side_rate(values[name]["final_y"], gt_y, maneuver)
         results[name]["wrong_side"] = wrong
         results[name]["turn_fraction"] = turn_fraction(values[name]["final_y"], gt_y, maneuver)
         results[name]["ci95"] = {k: bootstrap_ci(values[name][k], drives) for k in PER_SAMPLE}
-    probabilities = torch.cat(prior)  # (N, K)
+    probabilities = scored.probabilities  # (N, K)
     h = entropy(probabilities)
     chosen = np.bincount(probabilities.argmax(-1).numpy(), minlength=probabilities.shape[-1])
-    driven = np.bincount(torch.cat(picks).numpy(), minlength=probabilities.shape[-1])
+    driven = np.bincount(scored.picks.numpy(), minlength=probabilities.shape[-1])
     return {
-        "checkpoint": str(checkpoint),
-        "data": str(data),
-        "split": split,
-        "samples": len(dataset),
-        "drives": int(len(np.unique(drives))),
-        "recipe": config.recipe,
-        "selection": config.selection,
-        "model": config.to_dict(),
-        "loader": to_dict(loader),
-        "inference": {"precision": precision, "backend": backend},
         "results": results,
         "modes": {
             "entropy_mean": float(h.mean()), "entropy_std": float(h.std()),
@@ -135,7 +160,7 @@ def evaluate(checkpoint: str | Path, data: str | Path, *, split: str = "test", b
             "entropy_uniform": math.log(probabilities.shape[-1]),
             "argmax_counts": chosen.tolist(), "argmax_distinct": int((chosen > 0).sum()),
             "selected_counts": driven.tolist(), "selected_distinct": int((driven > 0).sum()),
-            "final_point_spread_m": float(torch.cat(spread).mean()),
+            "final_point_spread_m": float(scored.spread.mean()),
         },
         "turn_samples": turns,
         "by_maneuver": {name: breakdown(values[name], maneuver) for name in names},

@@ -3,33 +3,22 @@
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import lightning as L
 import torch
 
-from tridentnet.config import bounded, from_dict, to_dict
+from tridentnet.config import from_dict, to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.errors import TridentError
 from tridentnet.metrics import TrajectoryMetrics
 from tridentnet.models import ModelConfig, TrajectoryGenerator, build_model
-from tridentnet.models.io import check_shapes, load_model, load_tensors_file, read_loader_config, refuse_non_finite
-from tridentnet.training.augment import AugmentConfig, augment_batch
+from tridentnet.models.io import check_shapes, load_tensors_file, read_loader_config, read_weights, refuse_non_finite
+from tridentnet.training.augment import augment_batch
+from tridentnet.training.config import AugmentConfig, OptimConfig
 
 CHECKPOINT_KIND = "tridentnet"
-
-
-@dataclass(frozen=True)
-class OptimConfig:
-    lr: float = bounded(9e-4, 0, 10, lo_open=True)  # Adam, as the authors
-    weight_decay: float = bounded(0.0, 0, 100)  # decoupled from the gradient (AdamW); 0 is plain Adam
-    # "constant" (the authors') or "cosine": the rate decays to 0 along a cosine over the whole run, per step
-    schedule: Literal["constant", "cosine"] = "constant"
-    # the gradients' total L2 norm is cut to this before each step (0: never, the authors'); typical norms of
-    # TridentNetV2-STPF on the intersection set are 30-120 (docs/decisions.md)
-    grad_clip: float = bounded(0.0, 0, 1e9)
 
 
 class TrajectoryModule(L.LightningModule):
@@ -169,9 +158,9 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     """A trained module from a Lightning checkpoint or a ``model.safetensors``; a clear error for anything else."""
     path = Path(path)
     if path.suffix == ".safetensors" and path.is_file():  # exported weights with their config
-        net = load_model(path)
-        module = TrajectoryModule(model=net.config.to_dict(), loader=read_loader_config(path))
-        module.net.load_state_dict(net.state_dict())
+        config, tensors = read_weights(path)
+        module = TrajectoryModule(model=config.to_dict(), loader=read_loader_config(path))  # the network, built once
+        module.net.load_state_dict(tensors)
         return module.to(map_location).eval()
     raw = read_checkpoint(path)
     hparams = raw["hyper_parameters"]

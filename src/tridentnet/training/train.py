@@ -8,7 +8,6 @@ import os
 import random
 import sys
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +18,6 @@ from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger, Logger
 
-from tridentnet import __version__
 from tridentnet.config import from_dict, to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataModule
@@ -28,30 +26,9 @@ from tridentnet.files import LOCK_FILE, folder_lock, is_empty_folder, shown, wri
 from tridentnet.interrupts import CtrlC
 from tridentnet.models import ModelConfig
 from tridentnet.models.io import save_model
-from tridentnet.models.recipes import recipe_augment, recipe_optim
-from tridentnet.training.augment import AugmentConfig
-from tridentnet.training.module import OptimConfig, TrajectoryModule, loader_for, read_checkpoint
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    # the training length: ``epochs`` whole epochs; or, with epochs None, the fewest whole epochs that make at
-    # least ``steps`` optimiser steps on this data (epochs_for_steps), so one length suits a set of any size
-    epochs: int | None = 35
-    steps: int | None = None
-    batch_size: int = 32
-    seed: int = 0
-    checkpoint_every: int = 5  # epochs
-    num_workers: int = 0
-    accelerator: str = "auto"
-    devices: str = "auto"  # "auto", a count ("2") or a list ("0,1")
-    num_nodes: int = 1
-    strategy: str = "auto"
-    precision: str = "32-true"
-    limit_train_batches: int | float = 1.0  # a batch count (int) or a fraction of the epoch (float)
-    limit_val_batches: int | float = 1.0
-    log_every_n_steps: int = 10
-    deterministic: bool = False  # torch.use_deterministic_algorithms: for GPUs (CPU training is deterministic)
+from tridentnet.training.config import AugmentConfig, OptimConfig, TrainConfig, recipe_augment, recipe_optim
+from tridentnet.training.module import TrajectoryModule, loader_for, read_checkpoint
+from tridentnet.version import __version__
 
 
 def _devices(value: str) -> int | str | list[int]:
@@ -203,7 +180,7 @@ def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | N
         devices=_devices(config.devices),
         num_nodes=config.num_nodes,
         strategy=config.strategy,
-        precision=config.precision,  # type: ignore[arg-type]
+        precision=config.precision,
         logger=_loggers(out),
         callbacks=[periodic, best, last, RandomState(), CtrlCCallback(), *(extra_callbacks or [])],
         limit_train_batches=config.limit_train_batches,

@@ -81,6 +81,8 @@ class SemanticRaster:
             raise TridentError(f"{png}: no world file {wld} (six lines: A, D, B, E, C, F)")
         try:
             a, d, b, e, c, f = (float(v) for v in read_bytes(wld, "world file", 4096).decode().split())
+        except TridentError:  # too large, not a regular file: said as it is
+            raise
         except (ValueError, UnicodeDecodeError) as err:
             raise TridentError(f"{wld}: expected six numbers (A, D, B, E, C, F)") from err
         if not all(math.isfinite(v) for v in (a, d, b, e, c, f)):

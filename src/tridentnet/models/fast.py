@@ -21,17 +21,28 @@ from __future__ import annotations
 import copy
 import warnings
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal, get_args
 
 import torch
 from torch import nn
 
 from tridentnet.errors import TridentError
 from tridentnet.models import Generation, TrajectoryGenerator
-from tridentnet.runtime.export import example_inputs
 
-PRECISIONS = ("fp32", "bf16", "int8")
-BACKENDS = ("eager", "jit", "compile", "autotune")
+Precision = Literal["fp32", "bf16", "int8"]  # inference arithmetic (training's: tridentnet.training.config)
+Backend = Literal["eager", "jit", "compile", "autotune"]
+PRECISIONS: tuple[str, ...] = get_args(Precision)
+BACKENDS: tuple[str, ...] = get_args(Backend)
+
+
+def example_inputs(net: TrajectoryGenerator, batch: int = 2) -> tuple[torch.Tensor, torch.Tensor]:
+    """Random but fixed inputs of ``net``'s shapes: semantic (batch, S, S) uint8 class ids, plan (batch, N, 3)."""
+    g = torch.Generator().manual_seed(0)
+    size, nodes = net.config.crop_size, net.config.graph.nodes
+    semantic = torch.randint(0, 6, (batch, size, size), generator=g, dtype=torch.uint8)
+    plan = torch.cat([torch.randn(batch, nodes, 2, generator=g) * 20, torch.randint(0, 3, (batch, nodes, 1),
+                                                                                  generator=g).float()], -1)
+    return semantic, plan
 
 
 class _Generate(nn.Module):

@@ -1,0 +1,181 @@
+"""Commands that run a trained model: predict, import-weights, export, replay, bench."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from tridentnet.cli import command
+from tridentnet.cli.types import Seed, Threads, latlon_or_node
+from tridentnet.errors import TridentError
+from tridentnet.files import check_output, write_json
+from tridentnet.models.fast import Backend, Precision
+from tridentnet.runtime.export import ExportFormat
+
+
+@command()
+def cmd_predict(*, checkpoint: str, sample: str, json: str | None = None, force: bool = False) -> None:
+    """
+    Args:
+        checkpoint: model.safetensors, a .ckpt, or the authors' .pth
+        sample: <segment>/graphs/<j>.json
+        json: also write the prediction to this JSON file
+        force: replace an existing output file
+    """
+    import numpy as np
+
+    from tridentnet.api import load, read_sample
+
+    if json:
+        check_output(Path(json), "--json", force)
+    model = load(checkpoint)
+    pred = model.predict(read_sample(sample))
+    result = {"sample": str(sample), "model": model.config.name, "recipe": model.config.recipe,
+              "selection": model.config.selection, "best_mode": pred.best,
+              "probabilities": np.round(pred.probabilities, 5).tolist(),
+              "trajectory": np.round(pred.trajectory, 3).tolist(), "modes": np.round(pred.modes, 3).tolist()}
+    if json:
+        write_json(Path(json), result, force=force)
+    print(f"{model.config.name} ({model.config.recipe}) on {sample}: mode {pred.best} "
+          f"(p = {pred.probabilities[pred.best]:.3f}, selection {model.config.selection}), ego frame x forward, "
+          "y left, metres")
+    for i, (x, y) in enumerate(pred.trajectory, 1):
+        print(f"  waypoint {i:2d}: x {x:7.2f}  y {y:7.2f}")
+
+
+@command(positional=("weights",))
+def cmd_import_weights(*, weights: str, out: str, force: bool = False) -> None:
+    """
+    Args:
+        weights: the authors' state_dict (.pth)
+        out: the model.safetensors to write
+        force: replace an existing output file
+    """
+    from tridentnet.models.io import save_model
+    from tridentnet.models.reference import import_reference
+
+    target = Path(out)
+    check_output(target, "--out", force)
+    model = import_reference(weights)
+    save_model(model, target, force=force)
+    print(f"{weights}: the authors' {model.config.name} imported into {target} (recipe reference, "
+          "their frame and PIL resize kept in its config; inputs and outputs in our ego frame)")
+
+
+@command(positional=("checkpoint",))
+def cmd_export(*, checkpoint: str, out: str, format: ExportFormat = "onnx", force: bool = False) -> None:
+    """
+    Args:
+        checkpoint: model.safetensors or a .ckpt
+        out: the file to write
+        format: onnx or torchscript
+        force: replace an existing output file
+    """
+    import logging
+
+    from tridentnet.runtime.export import export
+    from tridentnet.training.module import load_checkpoint
+
+    target = Path(out)
+    check_output(target, "--out", force)
+    logging.getLogger("torch.onnx").setLevel(logging.ERROR)
+    net = load_checkpoint(checkpoint).net
+    export(net, target, format, force=force)
+    print(f"{target}: {net.config.name} as {format} (inputs semantic (B, S, S) uint8, plan (B, N, 3) float32; "
+          "outputs modes, covariances, probabilities, trajectory in the ego frame)")
+
+
+@command(aliases={"--from": "--start"})
+def cmd_replay(*, map: str, checkpoint: str, data: str | None = None, segment: str | None = None,
+               start: str | None = None, to: str | None = None, seed: Seed = 0, backend: Backend = "eager",
+               precision: Precision = "fp32", realtime: bool = False, out: str | None = None, json: str | None = None,
+               cache_dir: str | None = None, semantic: str | None = None, force: bool = False) -> None:
+    """
+    Args:
+        map: the OSM map the dataset was generated from (or: helsinki)
+        checkpoint: model.safetensors or a .ckpt
+        data: a generated dataset: replay one of its drives
+        segment: SPLIT/NAME, e.g. test/0003
+        start: or a new drive: start lat,lon (or node id) (also --from)
+        to: and destination lat,lon (or node id)
+        seed: of the new drive's world and simulation
+        backend: inference backend (tridentnet.models.fast)
+        precision: inference precision
+        realtime: hold the drive's own 10 Hz instead of full speed
+        out: a PNG strip of frames with the predicted modes
+        json: also write latency and scores to this JSON file
+        cache_dir: processed-dataset cache (default ~/.cache/tridentnet)
+        semantic: the semantic map to crop from: a GeoTIFF (any CRS) or a PNG + .pgw (default: the drive's
+            generated world)
+        force: replace existing output files
+    """
+    import numpy as np
+    import torch
+
+    from tridentnet.api import load
+    from tridentnet.maps import resolve_map
+    from tridentnet.osm.ingest import read_map
+    from tridentnet.runtime.replay import frame_strip, replay, replay_route
+    from tridentnet.world.raster import read_semantic_map
+
+    for flag, value in (("out", out), ("json", json)):
+        if value:
+            check_output(Path(value), f"--{flag}", force)
+    if bool(data) == bool(start):
+        raise TridentError("replay: give --data DIR --segment SPLIT/NAME (a recorded drive) or --from A --to B "
+                           "(a new drive)")
+    if data and not segment or start and not to:
+        raise TridentError("replay: --data needs --segment, and --from needs --to")
+    model = load(checkpoint, backend=backend, precision=precision)
+    road_map = read_map(resolve_map(map))
+    world_map = read_semantic_map(semantic, road_map.frame, bounds=road_map.bounds()) if semantic else None
+    if data:
+        assert segment is not None
+        result = replay(model, road_map, Path(data), segment, realtime=realtime,
+                        cache_dir=Path(cache_dir) if cache_dir else None, semantic=world_map)
+    else:
+        assert start is not None and to is not None
+        result = replay_route(model, road_map, latlon_or_node(start), latlon_or_node(to), seed=seed,
+                              realtime=realtime, semantic=world_map)
+    ms = result["latencies"] * 1e3
+    p50, p99, worst = np.percentile(ms, 50), np.percentile(ms, 99), ms.max()
+    scores = result["scores"]
+    print(f"replay {result['segment']}: {len(ms)} frames, step latency p50 {p50:.2f} ms, p99 {p99:.2f} ms, "
+          f"max {worst:.2f} ms ({model.config.name}, {torch.get_num_threads()} threads)")
+    if scores.get("samples"):
+        equal = (f"; crops equal to the dataset's: {100 * scores['crops_equal_to_dataset']:.0f} %"
+                 if "crops_equal_to_dataset" in scores else "")
+        print(f"  online on its {scores['samples']} samples: ADE {scores['ade_full']:.3f} m, "
+              f"FDE {scores['fde']:.3f} m, DAC {scores['dac_full']:.3f}{equal}")
+    if out:
+        frame_strip(result, model.config.resolution, Path(out), force=force)
+        print(f"  frames: {out}")
+    if json:
+        report = {"segment": result["segment"], "frames": len(ms), "latency_ms": {"p50": p50, "p99": p99, "max": worst},
+                  "scores": scores}
+        write_json(Path(json), report, force=force)
+
+
+@command()
+def cmd_bench(*, quick: bool = False, json: str | None = None, device: str = "cpu", threads: Threads = 0,
+              force: bool = False) -> None:
+    """
+    Args:
+        quick: fewer paths and repeats: under a minute
+        json: also write the measurements to this JSON file
+        device: cpu or cuda
+        threads: torch threads (0: torch's default)
+        force: replace an existing output file
+    """
+    from tridentnet.runtime.bench import format_bench, run_bench
+
+    if json:
+        check_output(Path(json), "--json", force)
+    if device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise TridentError(f"--device {device}: this torch build has no CUDA device")
+    result = run_bench(quick=quick, device=device, threads=threads)
+    print(format_bench(result))
+    if json:
+        write_json(Path(json), result, force=force)

@@ -1,0 +1,1 @@
+"""Datasets in the authors' layout: reading segments, the plan graph, targets, the processed cache, the loader."""
