@@ -14,6 +14,7 @@ from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import open_split
 from tridentnet.data.info import dataset_info
 from tridentnet.frames import ego_to_pixel, inside_crop
+from tridentnet.geometry import GEOMETRY
 from tridentnet.generate.generator import generate, preset_config
 from tridentnet.osm.town import TownConfig, write_town
 from tridentnet.world.config import WorldConfig
@@ -116,7 +117,10 @@ def test_same_seed_same_bytes(town: Path, tmp_path: Path) -> None:
     generate(town, c, preset_config("nominal", 60, seed=6), workers=2)
     assert _digest(a) == _digest(b)
     assert _digest(a) != _digest(c)
-    if _numpy_kernels() in PINNED:  # the same bytes as the code before the redesign wrote
+    meta = json.loads((a / "meta.json").read_text())
+    assert meta.pop("geometry") == dataclasses.asdict(GEOMETRY)  # the one block the redesign added
+    if _numpy_kernels() in PINNED:  # else the same bytes as the code before the redesign wrote
+        (a / "meta.json").write_text(json.dumps(meta, indent=2))
         assert _digest(a) == PINNED[_numpy_kernels()]["generate"]
 
 

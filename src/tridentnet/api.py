@@ -22,6 +22,7 @@ from tridentnet.data.layout import GRAPHS, SEMANTIC, read_graph, read_semantic
 from tridentnet.data.meta import META_FILE, Conventions, DatasetMeta
 from tridentnet.data.plan import PRESENT, plan_features, plan_from_graph
 from tridentnet.errors import TridentError
+from tridentnet.geometry import GEOMETRY
 from tridentnet.models import TrajectoryGenerator
 from tridentnet.semantic import PALETTE
 
@@ -34,6 +35,7 @@ class Sample:
     plan_xy: np.ndarray  # (P + F, 2) float32 node positions, ego frame, metres; traversed first, then planned
     plan_flags: np.ndarray  # (P + F,) uint8 bit flags (tridentnet.data.plan): present, traversed, stop, crossing
     source: Path | None = None  # the JSON it was read from
+    resolution: float | None = None  # m/px of the crop, from its dataset's conventions (None: not known)
 
 
 @dataclass(frozen=True)
@@ -57,8 +59,8 @@ def _meta_for(json_path: Path) -> DatasetMeta:
     return DatasetMeta()
 
 
-def read_sample(path: str | Path, *, conventions: Conventions | None = None, traversed: int = 20,
-                planned: int = 20) -> Sample:
+def read_sample(path: str | Path, *, conventions: Conventions | None = None,
+                traversed: int = GEOMETRY.traversed, planned: int = GEOMETRY.planned) -> Sample:
     """A sample from ``<segment>/graphs/<j>.json`` and its ``<segment>/semantic/<j>.png``, in any layout the
     loader reads (the dataset's meta.json gives the conventions, or pass ``conventions``)."""
     path = Path(path)
@@ -75,7 +77,7 @@ def read_sample(path: str | Path, *, conventions: Conventions | None = None, tra
         raise TridentError(f"{path}: its semantic crop {png} is missing")
     xy, flags = plan_from_graph(graph, traversed, planned, conv.node_frame)
     semantic = read_semantic(png, conv.channel_order, conv.crop_size)
-    return Sample(semantic=semantic, plan_xy=xy, plan_flags=flags, source=path)
+    return Sample(semantic=semantic, plan_xy=xy, plan_flags=flags, source=path, resolution=conv.resolution)
 
 
 class Model:
@@ -104,6 +106,9 @@ class Model:
         semantic = np.asarray(sample.semantic)
         if semantic.shape != (size, size):
             raise TridentError(f"semantic: expected a ({size}, {size}) class-id crop, got shape {semantic.shape}")
+        if sample.resolution is not None and sample.resolution != cfg.resolution:
+            raise TridentError(f"semantic: a crop at {sample.resolution} m/px ({sample.source or 'the sample'}); "
+                               f"{cfg.name} was trained at {cfg.resolution} m/px")
         if semantic.dtype.kind not in "ui":
             raise TridentError(f"semantic: expected integer class ids, got dtype {semantic.dtype}")
         if semantic.size and (semantic.min() < 0 or semantic.max() >= len(PALETTE)):

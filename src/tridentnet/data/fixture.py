@@ -23,6 +23,7 @@ from PIL import Image, ImageDraw
 from tridentnet.data.meta import INCOMPLETE_MARK, META_FILE, Conventions
 from tridentnet.files import pool_worker_init
 from tridentnet.frames import crop_pixel_centres, ego_to_image, ego_to_map, map_to_ego, quaternion_from_yaw
+from tridentnet.geometry import GEOMETRY
 from tridentnet.semantic import SemanticClass, ids_to_colors
 
 LANE = 3.5
@@ -43,8 +44,8 @@ class FixtureConfig:
     node_spacing: float = 5.0  # plan node spacing along the road centre line
     node_noise: float = 0.5  # std (m) of the plan nodes' offset: OSM is coarse
     imu_drift_deg: float = 1.0  # heading drift of the IMU-rotated raster over a segment
-    crop_size: int = 400
-    raster_size: int = 200
+    crop_size: int = GEOMETRY.crop_size
+    raster_size: int = GEOMETRY.raster_size
     seed: int = 0
 
 

@@ -10,6 +10,7 @@ from typing import Any, Literal
 from tridentnet.config import from_dict, to_dict
 from tridentnet.errors import TridentError
 from tridentnet.files import read_json
+from tridentnet.geometry import GEOMETRY, Geometry, check_same
 
 META_FILE = "meta.json"
 
@@ -24,10 +25,10 @@ class Conventions:
     # 'ego' = (forward, left).
     node_frame: Literal["negated", "ego"] = "negated"
     channel_order: Literal["RGB", "BGR"] = "BGR"  # of semantic/ and routed/ PNGs
-    resolution: float = 0.2  # semantic crop, m/px
-    raster_resolution: float = 0.5  # routed/ raster, m/px
-    crop_size: int = 400  # semantic/ PNGs are crop_size x crop_size
-    raster_size: int = 200  # routed/ PNGs are raster_size x raster_size
+    resolution: float = GEOMETRY.resolution  # semantic crop, m/px
+    raster_resolution: float = GEOMETRY.raster_resolution  # routed/ raster, m/px
+    crop_size: int = GEOMETRY.crop_size  # semantic/ PNGs are crop_size x crop_size
+    raster_size: int = GEOMETRY.raster_size  # routed/ PNGs are raster_size x raster_size
 
     def __post_init__(self) -> None:
         for name in ("heading_offset_deg", "resolution", "raster_resolution"):
@@ -75,7 +76,34 @@ class DatasetMeta:
         except TridentError as err:
             raise TridentError(f"{path}: {err}") from err
         rest = {k: v for k, v in data.items() if k != "conventions"}
-        return cls(conventions=conventions, provenance=rest, has_meta_file=True)
+        meta = cls(conventions=conventions, provenance=rest, has_meta_file=True)
+        try:
+            meta.geometry  # noqa: B018  (checked: a recorded geometry agrees with the conventions)
+        except TridentError as err:
+            raise TridentError(f"{path}: {err}") from err
+        return meta
 
     def to_json(self) -> dict[str, Any]:
         return {**self.provenance, "conventions": to_dict(self.conventions)}
+
+    @property
+    def geometry(self) -> Geometry:
+        """The dataset's sizes: its crops' and rasters' (the conventions), its plan graphs' (the ``geometry`` the
+        generator records in meta.json; the authors' where none is recorded)."""
+        c = self.conventions
+        files = {"crop_size": c.crop_size, "resolution": c.resolution, "raster_size": c.raster_size,
+                 "raster_resolution": c.raster_resolution}
+        recorded = self.provenance.get("geometry")
+        if recorded is None:
+            return Geometry(**files)  # type: ignore[arg-type]
+        geometry = from_dict(Geometry, recorded, "geometry")
+        differ = [f"{k} {getattr(geometry, k)} vs {v}" for k, v in files.items() if getattr(geometry, k) != v]
+        if differ:
+            raise TridentError("geometry and conventions disagree: " + ", ".join(differ))
+        return geometry
+
+
+def check_geometry(meta: DatasetMeta, model: Geometry, fields: tuple[str, ...], *, model_name: str,
+                   data_name: str) -> None:
+    """Refuse a dataset whose sizes differ from a model's, naming both values (tridentnet.geometry)."""
+    check_same(model, meta.geometry, model_name=model_name, other_name=data_name, fields=fields)

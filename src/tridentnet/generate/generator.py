@@ -29,6 +29,7 @@ from tridentnet.drive.simulator import simulate, tightest_radius_ahead
 from tridentnet.errors import TridentError
 from tridentnet.files import is_empty_folder, pool_worker_init
 from tridentnet.generate.samples import SampleConfig, drive_labels, road_raster, write_drive
+from tridentnet.geometry import Geometry
 from tridentnet.interrupts import CtrlC
 from tridentnet.maps import ODBL_NOTICE
 from tridentnet.osm.ingest import RoadMap, read_map
@@ -64,6 +65,16 @@ class GeneratorConfig:
     world: WorldConfig = field(default_factory=WorldConfig)
     drive: DriveConfig = field(default_factory=DriveConfig)
     sample: SampleConfig = field(default_factory=SampleConfig)
+
+
+def dataset_geometry(config: GeneratorConfig) -> Geometry:
+    """The sizes of a generated dataset's samples (meta.json's ``geometry``): plan graphs of the sample config's
+    nodes, crops at the world's resolution; the horizon and spacing that choose its samples (LoaderConfig's)."""
+    loader = LoaderConfig()
+    return Geometry(horizon=loader.horizon, spacing=loader.spacing, traversed=config.sample.traversed,
+                    planned=config.sample.planned, crop_size=config.sample.crop_size,
+                    resolution=config.world.resolution, raster_size=config.sample.raster_size,
+                    raster_resolution=config.sample.raster_resolution)
 
 
 def preset_config(preset: str, samples: int | None = None, seed: int = 0, sample_every: int = 1,
@@ -261,6 +272,7 @@ def generate(map_path: str | Path, out: str | Path, config: GeneratorConfig, *, 
                                                   raster_size=config.sample.raster_size)),
         "split": split_rule.describe(),
         "counts": counts,
+        "geometry": asdict(dataset_geometry(config)),
     }
     (out / "NOTICE.md").write_text(f"# Licence\n\n{ODBL_NOTICE}\n")
     (out / "meta.json").write_text(json.dumps(meta, indent=2))

@@ -20,6 +20,7 @@ import numpy as np
 
 from tridentnet.drive.simulator import Drive
 from tridentnet.frames import crop_affine, map_to_ego, map_to_raster, quaternion_from_yaw
+from tridentnet.geometry import GEOMETRY
 from tridentnet.osm.ingest import FEATURE_CROSSING, FEATURE_SIGNAL, FEATURE_STOP, RoadMap
 from tridentnet.osm.planner import Route
 from tridentnet.semantic import save_indexed_png
@@ -32,14 +33,14 @@ RASTER_COLOURS = np.array([(0, 0, 0), (255, 255, 255), (0, 255, 0)], np.uint8)  
 
 @dataclass(frozen=True)
 class SampleConfig:
-    traversed: int = 20
-    planned: int = 20
+    traversed: int = GEOMETRY.traversed
+    planned: int = GEOMETRY.planned
     max_node_spacing: float = 5.0  # metres between plan nodes; 0 keeps OSM's own spacing ('raw')
-    crop_size: int = 400
-    raster_size: int = 200
-    raster_resolution: float = 0.5
+    crop_size: int = GEOMETRY.crop_size
+    raster_size: int = GEOMETRY.raster_size
+    raster_resolution: float = GEOMETRY.raster_resolution
     raster_line_px: int = 8
-    horizon_m: float = 30.0  # for the maneuver / junction labels
+    horizon_m: float = GEOMETRY.horizon_m  # for the maneuver / junction labels
 
 
 def plan_nodes(road_map: RoadMap, route: Route, spacing: float) -> tuple[np.ndarray, list[set[str]], list[int]]:

@@ -12,6 +12,7 @@ from torch import nn
 from torchmetrics import Metric
 
 from tridentnet.devices import has_float64
+from tridentnet.geometry import GEOMETRY
 from tridentnet.metrics.functional import (
     displacement_errors,
     drivable_area_compliance,
@@ -72,7 +73,7 @@ class DrivableAreaCompliance(_SumMetric):
     names = ("dac_full", "dac_half")
     higher_is_better = True
 
-    def __init__(self, resolution: float = 0.2, **kwargs) -> None:
+    def __init__(self, resolution: float = GEOMETRY.resolution, **kwargs) -> None:
         super().__init__(**kwargs)
         self.resolution = resolution
 
@@ -105,7 +106,7 @@ class MultiModalErrors(_SumMetric):
 class TrajectoryMetrics(nn.Module):
     """All metrics of one evaluation: the paper's Table 1 columns and ours, from a model's generation."""
 
-    def __init__(self, resolution: float = 0.2, ks: tuple[int, ...] = (1, 3, 12)) -> None:
+    def __init__(self, resolution: float = GEOMETRY.resolution, ks: tuple[int, ...] = (1, 3, 12)) -> None:
         super().__init__()
         self.displacement = DisplacementErrors()
         self.dac = DrivableAreaCompliance(resolution)

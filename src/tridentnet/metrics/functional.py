@@ -12,6 +12,7 @@ import torch
 
 from tridentnet.compliance import off_road
 from tridentnet.devices import has_float64, wide
+from tridentnet.geometry import GEOMETRY
 
 
 def gaussian_log_prob(y: torch.Tensor, mean: torch.Tensor, cov: torch.Tensor) -> torch.Tensor:
@@ -47,7 +48,7 @@ def displacement_errors(pred: torch.Tensor, gt: torch.Tensor) -> dict[str, torch
 
 
 def drivable_area_compliance(
-    pred: torch.Tensor, semantic: torch.Tensor, resolution: float = 0.2
+    pred: torch.Tensor, semantic: torch.Tensor, resolution: float = GEOMETRY.resolution
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-sample compliance (full, half), bool (B,), of pred (B, H, 2) on class-id crops semantic (B, S, S).
 

@@ -7,6 +7,7 @@ from typing import Literal, get_args
 
 from tridentnet.config import bounded, check_ranges, from_dict, to_dict
 from tridentnet.errors import TridentError
+from tridentnet.geometry import GEOMETRY, Geometry
 
 ModelName = Literal["tridentnet_v2", "tridentnet"]
 Variant = Literal["pf", "stpf", "stcpf"]
@@ -53,8 +54,8 @@ class ConvEncoderConfig:
 class GraphEncoderConfig:
     """Self-attention over the (P + F) x 3 plan graph, then an MLP (paper Eq. 2)."""
 
-    traversed: int = bounded(20, 1, 256)  # P
-    planned: int = bounded(20, 1, 256)  # F
+    traversed: int = bounded(GEOMETRY.traversed, 1, 256)  # P
+    planned: int = bounded(GEOMETRY.planned, 1, 256)  # F
     node_dim: int = bounded(3, 3, 3)  # (px, py, feature code)
     # Node positions are divided by this many metres before the encoder. The reference feeds raw metres
     # (position_scale=1); at 10 the attention and the MLP start unsaturated and training converges far faster
@@ -73,7 +74,7 @@ class CVAEConfig:
     """Fusion, 12-mode categorical latent, Bi-LSTM recognition branch and GRU decoder."""
 
     modes: int = bounded(12, 1, 64)
-    horizon: int = bounded(10, 1, 100)
+    horizon: int = bounded(GEOMETRY.horizon, 1, 100)
     fusion_hidden: int = bounded(256, 1, 8192)
     context_dim: int = bounded(128, 1, 8192)  # h_m
     lstm_hidden: int = bounded(32, 1, 4096)
@@ -152,13 +153,13 @@ class ModelConfig:
 
     model: ModelName = "tridentnet_v2"
     variant: Variant = "stpf"  # node features of the plan graph (TridentNetV2 only)
-    crop_size: int = bounded(400, 8, 4096)  # semantic crop, pixels
-    resolution: float = bounded(0.2, 0, 100, lo_open=True)  # semantic crop, m/px
+    crop_size: int = bounded(GEOMETRY.crop_size, 8, 4096)  # semantic crop, pixels
+    resolution: float = bounded(GEOMETRY.resolution, 0, 100, lo_open=True)  # semantic crop, m/px
     semantic: ConvEncoderConfig = field(default_factory=ConvEncoderConfig)
     graph: GraphEncoderConfig = field(default_factory=GraphEncoderConfig)
     raster: ConvEncoderConfig = field(default_factory=ConvEncoderConfig)  # TridentNet baseline only
-    raster_size: int = bounded(200, 8, 4096)  # rasterized plan, pixels
-    raster_resolution: float = bounded(0.5, 0, 100, lo_open=True)  # rasterized plan, m/px
+    raster_size: int = bounded(GEOMETRY.raster_size, 8, 4096)  # rasterized plan, pixels
+    raster_resolution: float = bounded(GEOMETRY.raster_resolution, 0, 100, lo_open=True)  # rasterized plan, m/px
     cvae: CVAEConfig = field(default_factory=CVAEConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     recipe: str = "custom"  # the named recipe this config was made from (tridentnet.models.recipes), if any
@@ -201,6 +202,19 @@ class ModelConfig:
     @classmethod
     def from_dict(cls, data: dict) -> ModelConfig:
         return from_dict(cls, data)
+
+    @property
+    def geometry(self) -> Geometry:
+        """The sizes this model was built for (the waypoint spacing is its loader's: the default here)."""
+        return Geometry(horizon=self.cvae.horizon, traversed=self.graph.traversed, planned=self.graph.planned,
+                        crop_size=self.crop_size, resolution=self.resolution, raster_size=self.raster_size,
+                        raster_resolution=self.raster_resolution)
+
+    @property
+    def geometry_fields(self) -> tuple[str, ...]:
+        """The sizes a dataset must share with this model: the crop's, and the plan raster's for TridentNet."""
+        crop = ("crop_size", "resolution")
+        return (*crop, "raster_size", "raster_resolution") if self.model == "tridentnet" else crop
 
     @property
     def name(self) -> str:

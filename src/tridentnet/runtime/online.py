@@ -24,6 +24,7 @@ from tridentnet.data.plan import plan_from_graph
 from tridentnet.errors import TridentError
 from tridentnet.frames import ego_to_map
 from tridentnet.generate.samples import SampleConfig, plan_graph, plan_nodes
+from tridentnet.geometry import GEOMETRY, Geometry, check_same
 from tridentnet.osm.ingest import RoadMap
 from tridentnet.osm.planner import Planner, Route
 from tridentnet.world.raster import SemanticRaster  # noqa: F401  (re-exported: the README's import)
@@ -32,7 +33,7 @@ from tridentnet.world.raster import SemanticRaster  # noqa: F401  (re-exported: 
 class SemanticSource(Protocol):
     """Anything that gives the class-id crop around a pose: a generated ``World``, a ``SemanticRaster``."""
 
-    def crop(self, position: np.ndarray, yaw: float, size: int = 400,
+    def crop(self, position: np.ndarray, yaw: float, size: int = GEOMETRY.crop_size,
              resolution: float | None = None) -> np.ndarray: ...
 
 
@@ -71,8 +72,9 @@ class OnlineGenerator:
         self.model, self.map, self.semantic = model, road_map, semantic
         self.config = config or OnlineConfig()
         sample = self.config.sample
-        if (sample.traversed, sample.planned) != (model.config.graph.traversed, model.config.graph.planned):
-            raise TridentError("online config: plan sizes differ from the model's")
+        check_same(model.config.geometry, Geometry(traversed=sample.traversed, planned=sample.planned,
+                                                   crop_size=sample.crop_size), model_name=model.config.name,
+                   other_name="online config", fields=("traversed", "planned", "crop_size"))
         self.planner = Planner(road_map)
         if route is None:
             if destination is None or start is None:

@@ -23,7 +23,7 @@ from tridentnet.api import Model
 from tridentnet.config import from_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import open_split
-from tridentnet.data.meta import DatasetMeta
+from tridentnet.data.meta import DatasetMeta, check_geometry
 from tridentnet.errors import TridentError
 from tridentnet.files import write_atomic
 from tridentnet.generate.samples import ROUTE_FILE, SampleConfig
@@ -108,6 +108,8 @@ def replay(model: Model, road_map: RoadMap, data: Path, segment: str, *, realtim
     if not name or not (folder / "graphs").is_dir():
         raise TridentError(f"{folder}: no such segment; give --segment SPLIT/NAME (e.g. test/0003)")
     meta = DatasetMeta.load(data)
+    check_geometry(meta, model.config.geometry, model.config.geometry_fields, model_name=model.config.name,
+                   data_name=str(data))
     route_file = folder / ROUTE_FILE
     warp = json.loads(route_file.read_text()).get("map_warp") if route_file.is_file() else None
     if warp is not None:  # a training drive of `generate --warps`: it ran on a stretched copy of the map

@@ -17,6 +17,7 @@ from tqdm.auto import tqdm
 from tridentnet.config import to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataset, collate_batch, open_split
+from tridentnet.data.meta import DatasetMeta, check_geometry
 from tridentnet.errors import TridentError
 from tridentnet.metrics import TrajectoryMetrics
 from tridentnet.metrics.baselines import constant_velocity, follow_plan
@@ -64,6 +65,8 @@ def evaluate(checkpoint: str | Path, data: str | Path, *, split: str = "test", b
         fast = FastGenerator(module.net, precision=precision, backend=backend)
         generator = lambda batch: fast(batch["semantic"], batch["plan"])  # noqa: E731
     config = module.net.config
+    check_geometry(DatasetMeta.load(Path(data)), config.geometry, config.geometry_fields, model_name=config.name,
+                   data_name=str(data))
     loader = loader_for(config, loader or module.loader_config)  # the targets the model was trained on
     cache = open_split(Path(data), split, loader, Path(cache_dir) if cache_dir is not None else None)
     if config.model == "tridentnet" and not cache.info["has_raster"]:

@@ -21,6 +21,7 @@ from lightning.pytorch.loggers import CSVLogger, Logger
 from tridentnet.config import from_dict, to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import TrajectoryDataModule
+from tridentnet.data.meta import DatasetMeta, check_geometry
 from tridentnet.errors import TridentError
 from tridentnet.files import LOCK_FILE, folder_lock, is_empty_folder, shown, write_json
 from tridentnet.interrupts import CtrlC
@@ -249,6 +250,8 @@ def train(data: str | Path, out: str | Path, model: ModelConfig, optim: OptimCon
         optim = recipe_optim(model.recipe)
     if augment is None:
         augment = recipe_augment(model.recipe)
+    check_geometry(DatasetMeta.load(data), model.geometry, model.geometry_fields, model_name=model.name,
+                   data_name=str(data))  # before anything is read or written
     if is_secondary_process():
         return _train(data, out, model, optim, config, loader, cache_dir, resume, extra_callbacks, augment)
     check_run_folder(out, resume)

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from tridentnet.geometry import GEOMETRY
+
 
 @dataclass(frozen=True)
 class WorldConfig:
-    resolution: float = 0.2  # m/px of the world raster (and of the crops)
+    resolution: float = GEOMETRY.resolution  # m/px of the world raster (and of the crops)
     margin: float = 60.0  # metres of raster beyond the outermost road node
     displacement_rms: float = 1.5  # metres: how far OSM is from the true world, on average
     displacement_wavelength: float = 250.0  # metres: how smoothly the error varies

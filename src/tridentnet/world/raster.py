@@ -19,6 +19,7 @@ import numpy as np
 
 from tridentnet.errors import TridentError
 from tridentnet.files import read_bytes, regular_file, shown, write_atomic, write_text
+from tridentnet.geometry import GEOMETRY
 from tridentnet.osm.projection import LocalFrame
 from tridentnet.semantic import PALETTE
 
@@ -61,7 +62,8 @@ class SemanticRaster:
     origin: np.ndarray  # (x0, y1)
     resolution: float
 
-    def crop(self, position: np.ndarray, yaw: float, size: int = 400, resolution: float | None = None) -> np.ndarray:
+    def crop(self, position: np.ndarray, yaw: float, size: int = GEOMETRY.crop_size,
+             resolution: float | None = None) -> np.ndarray:
         from tridentnet.world.render import crop_raster
 
         return crop_raster(self.raster, self.origin, self.resolution, position, yaw, size,

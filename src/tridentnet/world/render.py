@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from tridentnet.frames import crop_affine, map_to_raster
+from tridentnet.geometry import GEOMETRY
 from tridentnet.osm.ingest import FEATURE_CROSSING, RoadMap, Way
 from tridentnet.semantic import SemanticClass
 from tridentnet.world.config import WorldConfig
@@ -61,7 +62,8 @@ class World:
         out[inside] = self.raster[cr[inside, 1], cr[inside, 0]]
         return out
 
-    def crop(self, position: np.ndarray, yaw: float, size: int = 400, resolution: float | None = None) -> np.ndarray:
+    def crop(self, position: np.ndarray, yaw: float, size: int = GEOMETRY.crop_size,
+             resolution: float | None = None) -> np.ndarray:
         """Ego-centric class-id crop (size, size) at a pose."""
         return crop_raster(self.raster, self.origin, self.config.resolution, position, yaw, size,
                            resolution or self.config.resolution)
