@@ -14,8 +14,8 @@ from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import open_split
 from tridentnet.data.info import dataset_info
 from tridentnet.frames import ego_to_pixel, inside_crop
-from tridentnet.geometry import GEOMETRY
 from tridentnet.generate.generator import generate, preset_config
+from tridentnet.geometry import GEOMETRY
 from tridentnet.osm.town import TownConfig, write_town
 from tridentnet.world.config import WorldConfig
 
