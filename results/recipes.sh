@@ -15,12 +15,12 @@ run() {  # name, then train arguments
 }
 run default --recipe default
 run reference --recipe reference
-run default-hard --recipe default --bounds hard
-run default-scale1 --recipe default --position-scale 1
-run default-constant --recipe default --schedule constant
-run default-closest --recipe default --mse-mode closest
-run default-closest-ce1 --recipe default --mse-mode closest --posterior-ce 1
-run default-ce1 --recipe default --posterior-ce 1
-run default-rot10 --recipe default --rotate-deg 10
-run default-offroad1 --recipe default --offroad 1
-run default-offroad10 --recipe default --offroad 10
+run default-hard --recipe default --cvae.bounds hard
+run default-scale1 --recipe default --graph.position_scale 1
+run default-constant --recipe default --optim.schedule constant
+run default-closest --recipe default --loss.mse_mode closest
+run default-closest-ce1 --recipe default --loss.mse_mode closest --loss.posterior_ce_weight 1
+run default-ce1 --recipe default --loss.posterior_ce_weight 1
+run default-rot10 --recipe default --augment.rotation_deg 10
+run default-offroad1 --recipe default --loss.offroad_weight 1
+run default-offroad10 --recipe default --loss.offroad_weight 10

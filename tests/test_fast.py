@@ -56,6 +56,10 @@ def test_compiled_paths_match_the_eager_model(net, precision: str, backend: str,
 
     import torch.compiler.config
 
+    from tridentnet.devices import cpu_has_bf16
+
+    if precision == "bf16" and not cpu_has_bf16():  # emulated there: minutes of autotuning for a path nobody picks
+        pytest.skip("this CPU has no bfloat16 hardware (AVX2): the bf16 autotune path is checked where it has")
     big = copy.deepcopy(net)
     with torch.no_grad():
         big.cvae.mean_head.weight.mul_(30.0)

@@ -124,16 +124,11 @@ def test_same_seed_same_bytes(town: Path, tmp_path: Path) -> None:
         assert _digest(a) == PINNED[_numpy_kernels()]["generate"]
 
 
-def test_the_fixture_writes_the_bytes_it_always_wrote(tmp_path: Path) -> None:
-    from tridentnet.data.fixture import FixtureConfig, write_fixture
-
-    config = FixtureConfig(splits={"train": 3, "test": 3}, arm=30.0, speed=10.0, stop_frames=3, seed=0)
-    write_fixture(tmp_path / "a", config)
-    write_fixture(tmp_path / "b", config)
-    assert _digest(tmp_path / "a") == _digest(tmp_path / "b")
+def test_the_fixture_writes_the_bytes_it_always_wrote(fixture_dataset: Path) -> None:
+    """The session's fixture (conftest.SMALL) holds the bytes the code before the redesign wrote."""
     if _numpy_kernels() not in PINNED:
-        pytest.skip(f"no digest pinned for NumPy's {_numpy_kernels()} kernels; determinism checked")
-    assert _digest(tmp_path / "a") == PINNED[_numpy_kernels()]["fixture"]
+        pytest.skip(f"no digest pinned for NumPy's {_numpy_kernels()} kernels")
+    assert _digest(fixture_dataset) == PINNED[_numpy_kernels()]["fixture"]
 
 
 def test_generate_refuses_a_non_empty_folder(town: Path, tmp_path: Path) -> None:

@@ -5,6 +5,9 @@ the metric classes sum them in float64 on the CPU (``metrics.classes``)."""
 
 from __future__ import annotations
 
+import functools
+from pathlib import Path
+
 import torch
 
 
@@ -16,3 +19,15 @@ def has_float64(device: torch.device) -> bool:
 def wide(x: torch.Tensor) -> torch.Tensor:
     """``x`` as float64 where its device has float64, else as float32."""
     return x.double() if has_float64(x.device) else x.float()
+
+
+@functools.cache
+def cpu_has_bf16() -> bool:
+    """Whether this CPU computes bfloat16 in hardware (AVX512-BF16 or AMX: Sapphire Rapids and later, Zen 4 and
+    later). Elsewhere (AVX2 machines) torch emulates it, slower than float32, so a quick measurement and the tests
+    of bfloat16 paths that only compile skip it there. Linux's /proc/cpuinfo flags; False where they cannot be read."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text(errors="replace").split()
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags

@@ -48,6 +48,8 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str, str]] = {
     ("export",): ("run", "cmd_export", "a model with its preprocessing as ONNX or TorchScript (dynamic batch)"),
     ("replay",): ("run", "cmd_replay", "a recorded or new drive through the online generator (10 Hz)"),
     ("bench",): ("run", "cmd_bench", "inference, training, loading and online speed on this machine"),
+    ("experiment", "paper"): ("experiment", "cmd_experiment_paper",
+                              "the paper's study (Tables 1 and 2) from its experiment files, resumable run by run"),
 }
 
 
@@ -201,6 +203,27 @@ def _top_help() -> str:
             "config with --print-config;\na config group's options are dotted: --loss.kl_weight 0.5.\n")
 
 
+def resolve(words: tuple[str, ...], rest: list[str]) -> tuple[Callable[..., Any], dict[str, Any]]:
+    """Command ``words``'s function and its whole resolved config from option tokens ``rest``: the command's
+    defaults, then a ``--config`` file and the options, then its own rules (train: the recipe's length)."""
+    rest = [_option(t) for t in rest]
+    parser, fn = build_parser(words)
+    aliases: dict[str, str] = getattr(fn, "aliases", {})  # names the README shows, for a config group's option
+    rest = [aliases.get(t.partition("=")[0], t.partition("=")[0]) + "".join(t.partition("=")[1:]) for t in rest]
+    prepare = getattr(fn, "prepare", None)
+    if prepare is not None:  # the command sets its defaults from what it was given (train: the recipe's)
+        rest = prepare(parser, rest)
+    cfg = parser.parse_args(rest)
+    values = {k: v for k, v in cfg.as_dict().items() if k != "config"}
+    rules = getattr(fn, "resolve", None)
+    return fn, (rules(values) if rules is not None else values)
+
+
+def run_resolved(fn: Callable[..., Any], values: dict[str, Any]) -> None:
+    """Run a command on a resolved config (``resolve``): config groups built and range-checked first."""
+    fn(**_configs(fn, values))
+
+
 def dispatch(argv: list[str]) -> None:
     """Parse ``argv`` (without the program name) and run the command."""
     if not argv or argv[0] in ("-h", "--help"):
@@ -209,26 +232,14 @@ def dispatch(argv: list[str]) -> None:
         print(_top_help(), end="")
         return
     words, rest = _find_command(argv)
-    rest = [_option(t) for t in rest]
-    parser, fn = build_parser(words)
-    aliases: dict[str, str] = getattr(fn, "aliases", {})  # names the README shows, for a config group's option
-    rest = [aliases.get(t.partition("=")[0], t.partition("=")[0]) + "".join(t.partition("=")[1:]) for t in rest]
-    print_config = "--print_config" in rest
-    rest = [t for t in rest if t != "--print_config"]
-    prepare = getattr(fn, "prepare", None)
-    if prepare is not None:  # the command sets its defaults from what it was given (train: the recipe's)
-        rest = prepare(parser, rest)
-    cfg = parser.parse_args(rest)
-    values = {k: v for k, v in cfg.as_dict().items() if k != "config"}
-    resolve = getattr(fn, "resolve", None)
-    if resolve is not None:  # the command's own rules on the whole config (train: the recipe's length)
-        values = resolve(values)
+    print_config = any(_option(t) == "--print_config" for t in rest)
+    fn, values = resolve(words, [t for t in rest if _option(t) != "--print_config"])
     if print_config:
         import yaml
 
         print(yaml.safe_dump(values, sort_keys=False, default_flow_style=False), end="")
         return
-    fn(**_configs(fn, values))
+    run_resolved(fn, values)
 
 
 def main(argv: list[str] | None = None) -> int:

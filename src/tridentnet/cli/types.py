@@ -43,6 +43,7 @@ if TYPE_CHECKING:  # to the type checker they are the numbers they hold
     Index: TypeAlias = int
     Threads: TypeAlias = int
     Window: TypeAlias = int
+    Seeds: TypeAlias = int
     NonNegative: TypeAlias = float
 else:
     Seed = whole(0, MAX_SEED)
@@ -56,6 +57,7 @@ else:
     Index = whole(0, 100_000_000)
     Threads = whole(0, 1024)
     Window = whole(1, 100_000)
+    Seeds = whole(1, 20)
     NonNegative = at_least(0.0)
 
 

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from tridentnet.data.dataset import SplitCache, TrajectoryDataset
+from tridentnet.devices import cpu_has_bf16
 from tridentnet.models import ModelConfig, TrajectoryGenerator, build_model
 from tridentnet.models.fast import FastGenerator
 from tridentnet.models.recipes import recipe_model
@@ -221,7 +222,8 @@ def run_bench(*, quick: bool = False, device: str = "cpu", threads: int = 0,
     config = recipe_model("default")
     torch.manual_seed(0)
     net = build_model(config).eval().to(dev)
-    paths = paths or ([("fp32", "jit"), ("bf16", "jit")] if quick else
+    bf16 = [("bf16", "jit")] if cpu_has_bf16() else []  # --quick: bfloat16 only where the CPU has it in hardware
+    paths = paths or ([("fp32", "jit"), *bf16] if quick else
                       [("fp32", "jit"), ("fp32", "compile"), ("fp32", "autotune"), ("bf16", "compile"),
                        ("bf16", "autotune"), ("int8", "jit")])
     if dev.type != "cpu":
@@ -242,7 +244,8 @@ def run_bench(*, quick: bool = False, device: str = "cpu", threads: int = 0,
         cache = synthetic_cache(Path(tmp), config, 512 if quick else 2048)
         result["assembly"] = bench_assembly(cache, config.variant, quick)
         if dev.type == "cpu":
-            result["training"] = {p: bench_training(config, quick, p, cache) for p in ("32-true", "bf16-mixed")}
+            precisions = ("32-true", "bf16-mixed") if cpu_has_bf16() or not quick else ("32-true",)
+            result["training"] = {p: bench_training(config, quick, p, cache) for p in precisions}
     return result
 
 

@@ -1,0 +1,11 @@
+# Table 2 of the paper: the rasterized baseline against Graph-STPF on the IntersectionScenes-sized set.
+data: intersection
+paper:   # the paper's Table 2 (IntersectionScenes1.0), prior arg-max selection
+  TridentNet (raster): {ade_full: 1.793062, ade_half: 0.673450, fde: 3.672231, mde: 3.728120, dac_full: 0.858367, dac_half: 0.913147}
+  TridentNetV2-STPF: {ade_full: 1.511415, ade_half: 0.619056, fde: 3.087722, mde: 3.226302, dac_full: 0.898473, dac_half: 0.924834}
+models:
+  tridentnet: {model: tridentnet}
+  stpf: {model: tridentnet_v2, variant: stpf}
+train:
+  recipe: default
+  trainer: {accelerator: auto, devices: "1"}
