@@ -191,9 +191,10 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
         for selection in SELECTIONS:
             reports[name][selection][label].append(read_json(run / f"eval-{selection}.json", "evaluation report"))
     note = " (--quick: not numbers to keep)" if quick else ""
-    sections = ["# The paper's study", "", f"{seeds} seed(s) per model{note}; each cell: mean ± standard deviation "
-                "over seeds [the mean of the drive-level 95 % intervals]. Helsinki has traffic signals and crossings but no stop signs: STPF's stop/signal code carries "
-                "signals only. The experiment files, as run:", ""]
+    sections = ["# The paper's study", "",
+                f"{seeds} seed(s) per model{note}; each cell: mean ± standard deviation over seeds [the mean of the "
+                "drive-level 95 % intervals]. Helsinki has traffic signals and crossings but no stop signs: STPF's "
+                "stop/signal code carries signals only. The experiment files, as run:", ""]
     for name in names:
         sections += [f"```yaml\n# {name}.yaml\n{yaml.safe_dump(specs[name], sort_keys=False)}```", ""]
         for selection in SELECTIONS:
