@@ -198,3 +198,32 @@ def test_onnx_export_runs_without_this_package(config: ModelConfig | None, autho
             np.testing.assert_allclose(got, want.numpy(), atol=1e-4)
         for got, want in zip(traced, (gen.means, gen.covariances, gen.probabilities, gen.trajectory), strict=True):
             np.testing.assert_allclose(got.numpy(), want.numpy(), atol=1e-5)
+
+
+def test_a_model_file_loads_and_predicts_without_lightning(model_file: Path, fixture_dataset: Path) -> None:
+    """``tridentnet.load`` of a ``.safetensors`` and ``predict`` import no Lightning, and build the network once
+    (the shapes check before it builds one on the meta device: no memory, no weights)."""
+    import subprocess
+    import sys
+
+    sample = next((fixture_dataset / "test").glob("*/graphs/*.json"))
+    code = f"""
+import sys
+import tridentnet.models.networks as networks
+built = []
+original = networks.build_model
+def counted(config):
+    net = original(config)
+    built.append(next(net.parameters()).device.type)
+    return net
+networks.build_model = counted
+import tridentnet.models.io
+tridentnet.models.io.build_model = networks.build_model
+import tridentnet
+model = tridentnet.load({str(model_file)!r})
+model.predict(tridentnet.read_sample({str(sample)!r}))
+print(built.count("cpu"), sorted(m for m in sys.modules if m.split(".")[0] in ("lightning", "pytorch_lightning")))
+"""
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "1 []"
