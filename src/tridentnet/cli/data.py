@@ -23,7 +23,7 @@ from tridentnet.cli.types import (
 from tridentnet.data.meta import INCOMPLETE_MARK
 from tridentnet.errors import TridentError
 from tridentnet.files import check_output, clear_folder, folder_lock, is_empty_folder, read_json, shown, write_atomic
-from tridentnet.generate.generator import Preset
+from tridentnet.generate.presets import Preset
 from tridentnet.models.config import Selection, Variant
 
 

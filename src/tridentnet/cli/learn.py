@@ -14,16 +14,17 @@ from tridentnet.config import to_dict
 from tridentnet.errors import TridentError
 from tridentnet.files import check_output, read_bytes, shown, write_json
 from tridentnet.models.config import (
+    Backend,
     ConvEncoderConfig,
     CVAEConfig,
     GraphEncoderConfig,
     LossConfig,
     ModelConfig,
     ModelName,
+    Precision,
     Selection,
     Variant,
 )
-from tridentnet.models.fast import Backend, Precision
 from tridentnet.models.recipes import RecipeName, recipe_length, recipe_model, recipe_part
 from tridentnet.training.config import AugmentConfig, OptimConfig, TrainConfig
 

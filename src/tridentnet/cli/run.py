@@ -8,8 +8,8 @@ from tridentnet.cli import command
 from tridentnet.cli.types import Seed, Threads, latlon_or_node
 from tridentnet.errors import TridentError
 from tridentnet.files import check_output, write_json
-from tridentnet.models.fast import Backend, Precision
-from tridentnet.runtime.export import ExportFormat
+from tridentnet.models.config import Backend, Precision
+from tridentnet.runtime.config import ExportFormat
 
 
 @command()

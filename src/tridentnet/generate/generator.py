@@ -15,7 +15,7 @@ import shutil
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -28,6 +28,7 @@ from tridentnet.drive.config import DriveConfig
 from tridentnet.drive.simulator import simulate, tightest_radius_ahead
 from tridentnet.errors import TridentError
 from tridentnet.files import is_empty_folder, pool_worker_init
+from tridentnet.generate.presets import PRESETS, Preset  # noqa: F401  (re-exported)
 from tridentnet.generate.samples import SampleConfig, drive_labels, road_raster, write_drive
 from tridentnet.geometry import Geometry
 from tridentnet.interrupts import CtrlC
@@ -40,8 +41,7 @@ from tridentnet.world.config import WorldConfig
 from tridentnet.world.render import build_world
 
 GENERATED_CONVENTIONS = Conventions(heading_offset_deg=0.0, node_frame="ego", channel_order="RGB")
-Preset = Literal["nominal", "intersection"]
-PRESETS = {"nominal": (6128, 2864), "intersection": (2924, 1506)}  # (train, test) samples, the paper's sets
+
 SPLITS = ("train", "test")
 
 

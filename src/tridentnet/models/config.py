@@ -12,6 +12,9 @@ from tridentnet.geometry import GEOMETRY, Geometry
 ModelName = Literal["tridentnet_v2", "tridentnet"]
 Variant = Literal["pf", "stpf", "stcpf"]
 Selection = Literal["prior", "drivable"]  # ModelConfig.selection (tridentnet.models.selection)
+# the inference paths of tridentnet.models.fast: arithmetic and backend (training's precision: training.config)
+Precision = Literal["fp32", "bf16", "int8"]
+Backend = Literal["eager", "jit", "compile", "autotune"]
 MODEL_NAMES: tuple[str, ...] = get_args(ModelName)
 VARIANTS: tuple[str, ...] = get_args(Variant)
 SELECTIONS: tuple[str, ...] = get_args(Selection)

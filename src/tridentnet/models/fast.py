@@ -21,16 +21,15 @@ from __future__ import annotations
 import copy
 import warnings
 from collections.abc import Callable
-from typing import Any, Literal, get_args
+from typing import Any, get_args
 
 import torch
 from torch import nn
 
 from tridentnet.errors import TridentError
 from tridentnet.models import Generation, TrajectoryGenerator
+from tridentnet.models.config import Backend, Precision
 
-Precision = Literal["fp32", "bf16", "int8"]  # inference arithmetic (training's: tridentnet.training.config)
-Backend = Literal["eager", "jit", "compile", "autotune"]
 PRECISIONS: tuple[str, ...] = get_args(Precision)
 BACKENDS: tuple[str, ...] = get_args(Backend)
 

@@ -12,7 +12,6 @@ import os
 import tempfile
 import warnings
 from pathlib import Path
-from typing import Literal, get_args
 
 import torch
 from torch import nn
@@ -21,11 +20,10 @@ from tridentnet.errors import TridentError
 from tridentnet.files import check_output, write_atomic
 from tridentnet.models import TrajectoryGenerator
 from tridentnet.models.fast import example_inputs
+from tridentnet.runtime.config import FORMATS
 
 INPUTS = ("semantic", "plan")
 OUTPUTS = ("modes", "covariances", "probabilities", "trajectory")
-ExportFormat = Literal["onnx", "torchscript"]
-FORMATS: tuple[str, ...] = get_args(ExportFormat)
 OPSET = 18
 
 
