@@ -259,7 +259,8 @@ def test_train_trains_the_recipes_length_unless_told(monkeypatch: pytest.MonkeyP
     assert result.returncode != 0 and len(result.stderr.strip().splitlines()) == 1 and "--steps" in result.stderr
 
 
-def test_train_ll_modes_reaches_the_loss_and_the_recipe_name(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+def test_train_ll_modes_reaches_the_loss_and_the_recipe_name(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
     import tridentnet.training.train as training
 
     seen: list[object] = []
@@ -296,9 +297,11 @@ def test_train_ll_modes_reaches_the_loss_and_the_recipe_name(monkeypatch: pytest
     assert (weaker.loss.ll_modes, weaker.loss.ll_closest_from, weaker.loss.ll_pull_floor) == ("closest", 0, 0.5)
     assert weaker.recipe == "default+loss.ll_pull_floor=0.5" and fading.loss.ll_pull_floor == 0.9
     for cut in ("--loss.ll_closest_from", "--loss.ll_closest_ramp", "--loss.ll_pull_floor"):
-        result = run_cli("train", "--data", str(tmp_path), "--recipe", "reference", cut, "0.4")
-        assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
-        assert cut.lstrip("-") in result.stderr and "need loss.ll_modes closest" in result.stderr
+        capsys.readouterr()
+        assert main(["train", "--data", str(tmp_path), "--recipe", "reference", cut, "0.4"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and cut.lstrip("-") in err[0] and "need loss.ll_modes closest" in err[0]
+    assert len(seen) == 7  # refused before training
 
 
 def test_curves_reads_a_resumed_run_and_plots_it(tmp_path: Path, trained: Path) -> None:

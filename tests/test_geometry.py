@@ -56,7 +56,8 @@ def test_a_sample_at_another_resolution_is_refused(tmp_path: Path, model_file: P
     from tridentnet.data.meta import Conventions
 
     data = tmp_path / "coarse"
-    write_fixture(data, FixtureConfig(splits={"train": 1, "test": 1}, seed=0), conventions=Conventions(resolution=0.25))
+    small = FixtureConfig(splits={"train": 1, "test": 1}, arm=30.0, speed=10.0, stop_frames=3, seed=0)
+    write_fixture(data, small, conventions=Conventions(resolution=0.25))
     sample = tridentnet.read_sample(next((data / "test").glob("*/graphs/*.json")))
     assert sample.resolution == 0.25
     model = tridentnet.load(model_file)

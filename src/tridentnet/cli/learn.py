@@ -128,8 +128,6 @@ def cmd_train(*, data: str, out: str | None = None, recipe: RecipeName = "defaul
         semantic: the semantic crop's conv encoder
         raster: the rasterized plan's conv encoder (TridentNet)
     """
-    from tridentnet.training.train import train
-
     parts = {"selection": selection, "semantic": semantic, "graph": graph, "raster": raster, "cvae": cvae,
              "loss": loss, "optim": optim, "augment": augment}
     base = {"selection": recipe_model(recipe).selection, **_recipe_parts(recipe, model, variant)}
@@ -140,6 +138,8 @@ def cmd_train(*, data: str, out: str | None = None, recipe: RecipeName = "defaul
     if resume and not out:  # a resumed run goes on in its own folder
         checkpoint = Path(resume)
         default_out = str(checkpoint.parent.parent if checkpoint.parent.name == "checkpoints" else checkpoint.parent)
+    from tridentnet.training.train import train  # Lightning: after the config is known to be valid
+
     summary = train(Path(data), Path(out or default_out), config, optim, trainer,
                     cache_dir=Path(cache_dir) if cache_dir else None, resume=Path(resume) if resume else None,
                     augment=augment)
