@@ -70,18 +70,21 @@ def test_train_refuses_to_overwrite_a_run(trained: Path, fixture_dataset: Path) 
     assert "train/loss_epoch" in (trained / "logs" / "metrics.csv").read_text()
 
 
-def test_resume_refuses_another_models_checkpoint(trained: Path, fixture_dataset: Path, tmp_path: Path) -> None:
-    result = run_cli("train", "--data", str(fixture_dataset), "--model", "tridentnet", "--out", str(tmp_path / "r"),
-                     "--resume", str(trained / "checkpoints" / "last.ckpt"))
-    assert result.returncode == 2 and "holds a TridentNetV2-STPF model" in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1
-    result = run_cli("train", "--data", str(fixture_dataset), "--out", str(tmp_path / "r"),
-                     "--resume", str(trained / "checkpoints" / "best.ckpt"))
-    assert result.returncode == 2 and "weights only" in result.stderr
-    result = run_cli("train", "--data", str(fixture_dataset), "--out", str(tmp_path / "r"), "--recipe", "reference",
-                     "--resume", str(trained / "checkpoints" / "last.ckpt"))
-    assert result.returncode == 2 and "differs from the run it resumes" in result.stderr
-    assert "model.cvae.bounds 'soft' -> 'hard'" in result.stderr and not (tmp_path / "r").exists()
+def test_resume_refuses_another_models_checkpoint(trained: Path, fixture_dataset: Path, tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    def refused(*args: str) -> str:  # in this process: a second of imports saved per case
+        capsys.readouterr()
+        assert main(["train", "--data", str(fixture_dataset), "--out", str(tmp_path / "r"), *args]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1
+        return err[0]
+
+    assert "holds a TridentNetV2-STPF model" in refused("--model", "tridentnet", "--resume",
+                                                        str(trained / "checkpoints" / "last.ckpt"))
+    assert "weights only" in refused("--resume", str(trained / "checkpoints" / "best.ckpt"))
+    err = refused("--recipe", "reference", "--resume", str(trained / "checkpoints" / "last.ckpt"))
+    assert "differs from the run it resumes" in err and "model.cvae.bounds 'soft' -> 'hard'" in err
+    assert not (tmp_path / "r").exists()
 
 
 def test_evaluate_prints_table_and_writes_json(trained: Path, fixture_dataset: Path, shared_cache: Path,
