@@ -130,8 +130,8 @@ def cmd_train(*, data: str, out: str | None = None, recipe: RecipeName = "defaul
     """
     parts = {"selection": selection, "semantic": semantic, "graph": graph, "raster": raster, "cvae": cvae,
              "loss": loss, "optim": optim, "augment": augment}
-    base = {"selection": recipe_model(recipe).selection, **_recipe_parts(recipe, model, variant)}
     start = recipe_model(recipe, ModelConfig(model=model, variant=variant))
+    base = {"selection": start.selection, **_recipe_parts(recipe, model, variant)}  # what the recipe alone gives
     config = dataclasses.replace(start, selection=selection, semantic=semantic, graph=graph, raster=raster, cvae=cvae,
                                  loss=loss, recipe=recipe_name(recipe, parts, base))
     default_out = f"runs/{model}-{variant}" if model == "tridentnet_v2" else f"runs/{model}"
