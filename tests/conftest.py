@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
 from tridentnet.data.fixture import FixtureConfig, write_fixture
+
+# inference "auto" means the model as trained in the suite (tests/test_auto.py measures for real), and nothing
+# the suite builds lands in the user's own cache
+os.environ["TRIDENTNET_FASTPATH"] = "fp32/eager"
+os.environ.setdefault("TRIDENTNET_CACHE", str(Path(__import__("tempfile").mkdtemp(prefix="tridentnet-tests-"))))
 
 SMALL = FixtureConfig(splits={"train": 3, "test": 3}, arm=30.0, speed=10.0, stop_frames=3, seed=0)
 

@@ -12,7 +12,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from tridentnet.cli import main
 from tridentnet.models import build_model
-from tridentnet.models.fast import FastGenerator
+from tridentnet.models.fast import TOLERANCE, FastGenerator
 from tridentnet.models.recipes import recipe_model
 from tridentnet.runtime.bench import example_batch, forward_macs
 
@@ -26,6 +26,11 @@ def net():  # type: ignore[no-untyped-def]
 # (precision, backend): tolerance on the modes (metres) and on the probabilities
 PATHS = [("fp32", "eager", 1e-5, 1e-6), ("fp32", "jit", 1e-4, 1e-5), ("bf16", "jit", 0.25, 0.02),
          ("int8", "eager", 0.25, 0.02), ("int8", "jit", 0.25, 0.02)]
+
+
+def test_the_tolerances_auto_checks_are_these() -> None:
+    """tridentnet.models.auto keeps a path only within these (the ones every path here is tested to)."""
+    assert TOLERANCE == {"fp32": (1e-3, 1e-4), "bf16": (0.25, 0.02), "int8": (0.25, 0.02)}
 
 
 @pytest.mark.parametrize(("precision", "backend", "metres", "prob"), PATHS)
@@ -84,19 +89,69 @@ def test_forward_flops_agree_with_torchs_own_count(net) -> None:  # type: ignore
     assert 0.30e9 < counted < 0.40e9  # about 0.34 GFLOP
 
 
-def test_bench_quick_reports_every_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.fixture(scope="module")
+def net0():  # type: ignore[no-untyped-def]
+    """The bench's model (default recipe, seed 0): its ONNX graphs, built once, serve the bench test too."""
+    torch.manual_seed(0)
+    return build_model(recipe_model("default")).eval()
+
+
+@pytest.mark.parametrize("precision", ["fp32", "int8"])
+def test_onnx_paths_match_the_eager_model_on_map_crops(net0, precision: str) -> None:  # type: ignore[no-untyped-def]
+    """ONNX Runtime float32 and static int8 (calibrated on the embedded map's crops) against eager float32 on
+    other crops of that map. (The float32 tolerance, 1 mm, comes from this graph on a model whose mean head was
+    scaled to give 25-m waypoints: 0.13 mm off; int8's accuracy on a trained model is measured on one,
+    results/bench.md, and checked at load time by auto.)"""
+    from tridentnet.models.calibration import map_inputs
+    from tridentnet.models.onnx import OnnxGenerator
+
+    semantic, plan = map_inputs(net0.config, 6, seed=7)
+    fast = FastGenerator(net0, precision=precision, backend="onnx")
+    assert isinstance(fast._onnx, OnnxGenerator)
+    with torch.no_grad():
+        want = net0.generate({"semantic": semantic, "plan": plan})
+    got = fast(semantic, plan)
+    metres, prob = TOLERANCE[precision]
+    assert got.means.dtype == torch.float32 and got.chosen.dtype == torch.int64
+    assert (got.means - want.means).abs().max().item() <= metres
+    assert (got.probabilities - want.probabilities).abs().max().item() <= prob
+    assert torch.equal(got.chosen, want.chosen)
+    assert torch.equal(got.trajectory, got.means[torch.arange(len(semantic)), got.chosen])
+    if precision == "int8":  # the encoders' 7 large layers run in int8: quantise/dequantise pairs in the graph
+        import onnx
+
+        ops = [n.op_type for n in onnx.load(str(fast._onnx.path)).graph.node]
+        assert ops.count("QuantizeLinear") >= 7 and "Conv" in ops
+
+
+def test_onnx_backend_refuses_bf16(net0) -> None:  # type: ignore[no-untyped-def]
+    from tridentnet.errors import TridentError
+
+    with pytest.raises(TridentError, match="onnx backend runs precision fp32 or int8"):
+        FastGenerator(net0, precision="bf16", backend="onnx")
+
+
+def test_bench_quick_reports_every_line(net0, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "bench.json"
     assert main(["bench", "--quick", "--json", str(out)]) == 0
     printed = capsys.readouterr().out
-    for line in ("batch-1 generate", "batch-32 generate", "x eager", "online step", "sample assembly", "training"):
+    for line in ("batch-1 generate", "batch-32 generate", "x eager", "online step", "sample assembly", "training",
+                 "auto chose"):
         assert line in printed
     result = json.loads(out.read_text())
-    assert set(result["inference"]["batch1"]) >= {"per-sample reference (eager)", "eager batched", "fp32/jit"}
+    assert set(result["inference"]["batch1"]) >= {"per-sample reference (eager)", "eager batched", "fp32/jit",
+                                                  "fp32/onnx", "int8/onnx"}
     assert result["training"]["32-true"]["samples_per_s"] > 0
+    auto = result["auto"]  # the fastest of the paths that passed, as auto timed them
+    passing = auto["timings_ms"]
+    assert "fp32/eager" in passing and f"{auto['precision']}/{auto['backend']}" in passing
+    assert passing[f"{auto['precision']}/{auto['backend']}"] == min(passing.values())
+    assert not set(auto["rejected"]) & set(passing)
 
 
 def test_evaluate_through_a_fast_path(fixture_dataset: Path, shared_cache: Path, tmp_path: Path) -> None:
-    """`evaluate --precision bf16 --backend jit` scores the same samples with the reduced-precision copy."""
+    """`evaluate --precision int8 --backend onnx` scores the same samples with the int8 graph, calibrated on the
+    data's own training crops."""
     from tridentnet.models.io import save_model
     from tridentnet.training.evaluate import evaluate
 
@@ -104,8 +159,9 @@ def test_evaluate_through_a_fast_path(fixture_dataset: Path, shared_cache: Path,
     path = tmp_path / "model.safetensors"
     save_model(build_model(recipe_model("default")), path)
     full = evaluate(path, fixture_dataset, cache_dir=shared_cache)
-    reduced = evaluate(path, fixture_dataset, cache_dir=shared_cache, precision="bf16", backend="jit")
-    assert reduced["inference"] == {"precision": "bf16", "backend": "jit"}
+    reduced = evaluate(path, fixture_dataset, cache_dir=shared_cache, precision="int8", backend="onnx")
+    assert reduced["inference"]["precision"] == "int8" and reduced["inference"]["backend"] == "onnx"
+    assert reduced["inference"]["calibration"].endswith("crops spread over " + f"{fixture_dataset}/train")
     name = next(iter(full["results"]))
     assert reduced["results"][name]["ade_full"] == pytest.approx(full["results"][name]["ade_full"], abs=0.1)
     assert reduced["results"]["follow the plan"] == full["results"]["follow the plan"]

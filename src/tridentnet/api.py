@@ -83,11 +83,21 @@ def read_sample(path: str | Path, *, conventions: Conventions | None = None,
 class Model:
     """A trained trajectory generator ready to predict (eval mode, no gradients)."""
 
-    def __init__(self, net: TrajectoryGenerator, *, device: str | torch.device = "cpu", backend: str = "eager",
-                 precision: str = "fp32") -> None:
+    def __init__(self, net: TrajectoryGenerator, *, device: str | torch.device = "cpu", backend: str = "auto",
+                 precision: str = "auto") -> None:
         self.net = net.eval().to(device)
         self.device = torch.device(device)
         self._fast = None
+        self.choice = None  # tridentnet.models.auto.Choice, where auto chose the path
+        if "auto" in (backend, precision):
+            if net.config.model != "tridentnet_v2":  # the raster baseline has no fast paths
+                backend, precision = "eager", "fp32"
+            else:
+                from tridentnet.models.auto import choose
+
+                self.choice = choose(self.net, precision, backend)
+                precision, backend = self.choice.precision, self.choice.backend
+        self.precision, self.backend = precision, backend
         if backend != "eager" or precision != "fp32":  # tridentnet.models.fast: a faster copy for predict
             from tridentnet.models.fast import FastGenerator
 
@@ -156,12 +166,14 @@ class Model:
         return out[0] if single else out
 
 
-def load(path: str | Path, *, device: str | torch.device = "cpu", backend: str = "eager",
-         precision: str = "fp32") -> Model:
+def load(path: str | Path, *, device: str | torch.device = "cpu", backend: str = "auto",
+         precision: str = "auto") -> Model:
     """A model from our ``model.safetensors`` or Lightning ``.ckpt``, or from the authors' published
     ``state_dict`` (``.pth`` / ``.pt``, converted on the fly; ``tridentnet import-weights`` saves it).
-    ``backend`` ("eager", "jit", "compile") and ``precision`` ("fp32", "bf16", "int8") choose how ``predict``
-    runs (``tridentnet.models.fast``; results/bench.md has their speed and accuracy)."""
+    ``backend`` ("auto", "eager", "jit", "compile", "autotune", "onnx") and ``precision`` ("auto", "fp32",
+    "bf16", "int8") choose how ``predict`` runs (``tridentnet.models.fast``; results/bench.md has their speed and
+    accuracy). ``auto`` (the default) is the fastest path that passes the accuracy check on this CPU, measured
+    once and cached (``tridentnet.models.auto``); ``backend="eager", precision="fp32"`` is the model as trained."""
     path = Path(path)
     if not path.is_file():
         raise TridentError(f"{path}: no such model file")

@@ -31,3 +31,26 @@ def cpu_has_bf16() -> bool:
     except OSError:
         return False
     return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
+CPU_FLAGS_OF_INTEREST = ("avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "avx_vnni", "amx_bf16", "amx_int8")
+
+
+@functools.cache
+def cpu_identity() -> dict[str, object]:
+    """The CPU model and the vector flags that decide which inference path is fastest (Linux's /proc/cpuinfo;
+    ``platform`` elsewhere)."""
+    import platform
+
+    name, flags = "", set[str]()
+    try:
+        for line in Path("/proc/cpuinfo").read_text(errors="replace").splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name" and not name:
+                name = value.strip()
+            elif key.strip() == "flags" and not flags:
+                flags = set(value.split())
+    except OSError:
+        pass
+    return {"model": name or platform.processor() or platform.machine() or "cpu",
+            "flags": [f for f in CPU_FLAGS_OF_INTEREST if f in flags]}

@@ -56,6 +56,15 @@ def check_output(path: Path, what: str, force: bool = False) -> None:
         raise TridentError(f"{shown(path)}: exists; pass --force to replace it (nothing was overwritten)")
 
 
+def user_cache_dir() -> Path:
+    """Where the package keeps what it can rebuild (the fast path chosen per CPU, built ONNX graphs):
+    ``$TRIDENTNET_CACHE``, else ``$XDG_CACHE_HOME/tridentnet``, else ``~/.cache/tridentnet``."""
+    if os.environ.get("TRIDENTNET_CACHE"):
+        return Path(os.environ["TRIDENTNET_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "tridentnet"
+
+
 def write_atomic(path: str | os.PathLike[str], write: Callable[[Path], Any], *, force: bool = False,
                  what: str = "the output") -> Path:
     """Write ``path`` through ``write(tmp)``, which fills the fresh temporary file ``tmp`` (same folder, same

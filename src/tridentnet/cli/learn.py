@@ -14,14 +14,14 @@ from tridentnet.config import to_dict
 from tridentnet.errors import TridentError
 from tridentnet.files import check_output, read_bytes, shown, write_json
 from tridentnet.models.config import (
-    Backend,
+    BackendChoice,
     ConvEncoderConfig,
     CVAEConfig,
     GraphEncoderConfig,
     LossConfig,
     ModelConfig,
     ModelName,
-    Precision,
+    PrecisionChoice,
     Selection,
     Variant,
 )
@@ -186,7 +186,7 @@ def _check_device(device: str) -> None:
 @command()
 def cmd_evaluate(*, checkpoint: list[str], data: str, split: str = "test", json: str | None = None,
                  json_dir: str | None = None, batch_size: BatchSize = 64, device: str = "cpu",
-                 cache_dir: str | None = None, precision: Precision = "fp32", backend: Backend = "eager",
+                 cache_dir: str | None = None, precision: PrecisionChoice = "fp32", backend: BackendChoice = "eager",
                  selection: Selection | None = None, force: bool = False) -> None:
     """
     Args:

@@ -8,17 +8,20 @@ from tridentnet.cli import command
 from tridentnet.cli.types import Seed, Threads, latlon_or_node
 from tridentnet.errors import TridentError
 from tridentnet.files import check_output, write_json
-from tridentnet.models.config import Backend, Precision
+from tridentnet.models.config import BackendChoice, PrecisionChoice
 from tridentnet.runtime.config import ExportFormat
 
 
 @command()
-def cmd_predict(*, checkpoint: str, sample: str, json: str | None = None, force: bool = False) -> None:
+def cmd_predict(*, checkpoint: str, sample: str, json: str | None = None, backend: BackendChoice = "auto",
+                precision: PrecisionChoice = "auto", force: bool = False) -> None:
     """
     Args:
         checkpoint: model.safetensors, a .ckpt, or the authors' .pth
         sample: <segment>/graphs/<j>.json
         json: also write the prediction to this JSON file
+        backend: inference backend (tridentnet.models.fast); auto: the fastest that passes on this CPU
+        precision: inference precision; auto: as the backend
         force: replace an existing output file
     """
     import numpy as np
@@ -27,7 +30,7 @@ def cmd_predict(*, checkpoint: str, sample: str, json: str | None = None, force:
 
     if json:
         check_output(Path(json), "--json", force)
-    model = load(checkpoint)
+    model = load(checkpoint, backend=backend, precision=precision)
     pred = model.predict(read_sample(sample))
     result = {"sample": str(sample), "model": model.config.name, "recipe": model.config.recipe,
               "selection": model.config.selection, "best_mode": pred.best,
@@ -86,9 +89,10 @@ def cmd_export(*, checkpoint: str, out: str, format: ExportFormat = "onnx", forc
 
 @command(aliases={"--from": "--start"})
 def cmd_replay(*, map: str, checkpoint: str, data: str | None = None, segment: str | None = None,
-               start: str | None = None, to: str | None = None, seed: Seed = 0, backend: Backend = "eager",
-               precision: Precision = "fp32", realtime: bool = False, out: str | None = None, json: str | None = None,
-               cache_dir: str | None = None, semantic: str | None = None, force: bool = False) -> None:
+               start: str | None = None, to: str | None = None, seed: Seed = 0, backend: BackendChoice = "auto",
+               precision: PrecisionChoice = "auto", realtime: bool = False, out: str | None = None,
+               json: str | None = None, cache_dir: str | None = None, semantic: str | None = None,
+               force: bool = False) -> None:
     """
     Args:
         map: the OSM map the dataset was generated from (or: helsinki)
@@ -98,8 +102,8 @@ def cmd_replay(*, map: str, checkpoint: str, data: str | None = None, segment: s
         start: or a new drive: start lat,lon (or node id) (also --from)
         to: and destination lat,lon (or node id)
         seed: of the new drive's world and simulation
-        backend: inference backend (tridentnet.models.fast)
-        precision: inference precision
+        backend: inference backend (tridentnet.models.fast); auto: the fastest that passes on this CPU
+        precision: inference precision; auto: as the backend
         realtime: hold the drive's own 10 Hz instead of full speed
         out: a PNG strip of frames with the predicted modes
         json: also write latency and scores to this JSON file
@@ -140,7 +144,10 @@ def cmd_replay(*, map: str, checkpoint: str, data: str | None = None, segment: s
     p50, p99, worst = np.percentile(ms, 50), np.percentile(ms, 99), ms.max()
     scores = result["scores"]
     print(f"replay {result['segment']}: {len(ms)} frames, step latency p50 {p50:.2f} ms, p99 {p99:.2f} ms, "
-          f"max {worst:.2f} ms ({model.config.name}, {torch.get_num_threads()} threads)")
+          f"max {worst:.2f} ms ({model.config.name}, {model.precision}/{model.backend}, "
+          f"{torch.get_num_threads()} threads)")
+    if model.choice is not None:
+        print(f"  inference path {model.choice.path} (auto: {model.choice.reason})")
     if scores.get("samples"):
         equal = (f"; crops equal to the dataset's: {100 * scores['crops_equal_to_dataset']:.0f} %"
                  if "crops_equal_to_dataset" in scores else "")
@@ -151,6 +158,8 @@ def cmd_replay(*, map: str, checkpoint: str, data: str | None = None, segment: s
         print(f"  frames: {out}")
     if json:
         report = {"segment": result["segment"], "frames": len(ms), "latency_ms": {"p50": p50, "p99": p99, "max": worst},
+                  "inference": {"precision": model.precision, "backend": model.backend,
+                                "auto": model.choice.reason if model.choice else None},
                   "scores": scores}
         write_json(Path(json), report, force=force)
 

@@ -26,18 +26,16 @@ from tridentnet.data.config import LoaderConfig
 from tridentnet.data.layout import Segment, read_routed, read_semantic
 from tridentnet.data.meta import DatasetMeta
 from tridentnet.data.scan import SplitScan, scan_segments
-from tridentnet.files import pid_alive, pool_worker_init, regular_file
+from tridentnet.files import pid_alive, pool_worker_init, regular_file, user_cache_dir
 
 CACHE_VERSION = 2  # 2: maneuver and junction labels
 _CHUNK = 64
 
 
 def default_cache_dir() -> Path:
-    """$TRIDENTNET_CACHE, else $XDG_CACHE_HOME/tridentnet, else ~/.cache/tridentnet."""
-    if os.environ.get("TRIDENTNET_CACHE"):
-        return Path(os.environ["TRIDENTNET_CACHE"])
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "tridentnet"
+    """The user cache (tridentnet.files.user_cache_dir): $TRIDENTNET_CACHE, else $XDG_CACHE_HOME/tridentnet,
+    else ~/.cache/tridentnet."""
+    return user_cache_dir()
 
 
 # the modules whose code decides what a cache holds: editing any of them invalidates every cache

@@ -14,7 +14,10 @@ Variant = Literal["pf", "stpf", "stcpf"]
 Selection = Literal["prior", "drivable"]  # ModelConfig.selection (tridentnet.models.selection)
 # the inference paths of tridentnet.models.fast: arithmetic and backend (training's precision: training.config)
 Precision = Literal["fp32", "bf16", "int8"]
-Backend = Literal["eager", "jit", "compile", "autotune"]
+Backend = Literal["eager", "jit", "compile", "autotune", "onnx"]
+# what a user asks for: a path, or "auto" (tridentnet.models.auto: the fastest path that passes on this CPU)
+PrecisionChoice = Literal["auto", "fp32", "bf16", "int8"]
+BackendChoice = Literal["auto", "eager", "jit", "compile", "autotune", "onnx"]
 MODEL_NAMES: tuple[str, ...] = get_args(ModelName)
 VARIANTS: tuple[str, ...] = get_args(Variant)
 SELECTIONS: tuple[str, ...] = get_args(Selection)

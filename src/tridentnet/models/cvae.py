@@ -89,7 +89,7 @@ class TrajectoryCVAE(nn.Module):
         b_head = torch.cat([self.mean_head.bias, self.cov_head.bias])  # (5,)
         previous = h_m.new_zeros(batch * k, 2)
         soft = cfg.bounds == "soft"
-        means, covs = [], []
+        means, spreads = [], []
         for _ in range(cfg.horizon):
             gi = torch.addmm(fixed, previous, w_prev.t())  # (B*K, 3 hidden)
             gh = F.linear(state, w_hh, self.decoder.bias_hh)  # (B*K, 3 hidden)
@@ -100,15 +100,18 @@ class TrajectoryCVAE(nn.Module):
             state = new + update * (state - new)  # (1 - z) n + z h
             head = F.linear(state, w_head, b_head)  # (B*K, 5): mean x, y; sigma_x^2, sigma_xy, sigma_y^2
             mean = head[:, :2] + (previous if cfg.increments else 0.0)  # (B*K, 2)
-            var_x = bound(head[:, 2], cfg.var_min, cfg.var_max, soft)
-            cov_xy = bound(head[:, 3], -cfg.cov_abs_max, cfg.cov_abs_max, soft)
-            var_y = bound(head[:, 4], cfg.var_min, cfg.var_max, soft)
-            covs.append(torch.stack([torch.stack([var_x, cov_xy], -1), torch.stack([cov_xy, var_y], -1)], -2))
             means.append(mean)
+            spreads.append(head[:, 2:])
             previous = mean
+        # the covariances do not feed back: bounded once for all steps (fewer small operations in the loop)
+        spread = torch.stack(spreads, 1)  # (B*K, H, 3)
+        var_x = bound(spread[..., 0], cfg.var_min, cfg.var_max, soft)
+        cov_xy = bound(spread[..., 1], -cfg.cov_abs_max, cfg.cov_abs_max, soft)
+        var_y = bound(spread[..., 2], cfg.var_min, cfg.var_max, soft)
+        covs = torch.stack([torch.stack([var_x, cov_xy], -1), torch.stack([cov_xy, var_y], -1)], -2)  # (B*K, H, 2, 2)
         return Modes(
             means=torch.stack(means, 1).view(batch, k, cfg.horizon, 2),
-            covariances=torch.stack(covs, 1).view(batch, k, cfg.horizon, 2, 2),
+            covariances=covs.view(batch, k, cfg.horizon, 2, 2),
         )
 
 

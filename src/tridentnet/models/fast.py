@@ -10,7 +10,10 @@ returns the same :class:`~tridentnet.models.Generation`, in float32:
 - backend ``eager`` (plain PyTorch, inference mode), ``jit`` (a traced, frozen TorchScript graph) or
   ``compile`` (``torch.compile`` with Inductor and frozen weights; the first call compiles, ~10-30 s) or
   ``autotune`` (the same with ``mode="max-autotune"``: Inductor times its own GEMM templates, AMX for bf16,
-  against the library kernels and keeps the fastest; compiling takes minutes).
+  against the library kernels and keeps the fastest; compiling takes minutes), or ``onnx`` (the whole
+  graph in ONNX Runtime, float32 or static int8: ``tridentnet.models.onnx``; the fastest path on AVX2 CPUs).
+
+``tridentnet.models.auto`` picks among them for the CPU it runs on (``backend="auto"``).
 
 Every combination is checked against the eager float32 model (``tests/test_fast.py``); ``results/bench.md``
 gives their speed and the test-set metrics of the reduced precisions.
@@ -32,6 +35,10 @@ from tridentnet.models.config import Backend, Precision
 
 PRECISIONS: tuple[str, ...] = get_args(Precision)
 BACKENDS: tuple[str, ...] = get_args(Backend)
+# the accuracy a path must keep against eager float32: (metres on every waypoint of every mode, probability).
+# float32: 1 mm, float32 rounding in another summation order (ONNX Runtime's blocked convolutions) carried
+# through the decoder's 10 steps reaches 0.13 mm on 25-m waypoints; reduced precisions: a quarter metre.
+TOLERANCE: dict[str, tuple[float, float]] = {"fp32": (1e-3, 1e-4), "bf16": (0.25, 0.02), "int8": (0.25, 0.02)}
 
 
 def example_inputs(net: TrajectoryGenerator, batch: int = 2) -> tuple[torch.Tensor, torch.Tensor]:
@@ -77,7 +84,10 @@ class _Decode(_Generate):
 class FastGenerator:
     """An inference-only copy of ``net`` (the original is left untouched)."""
 
-    def __init__(self, net: TrajectoryGenerator, *, precision: str = "fp32", backend: str = "jit") -> None:
+    def __init__(self, net: TrajectoryGenerator, *, precision: str = "fp32", backend: str = "jit",
+                 calibration: tuple[torch.Tensor, torch.Tensor] | None = None) -> None:
+        """``calibration`` (int8 on the onnx backend): inputs whose activation ranges set the quantisation;
+        None: crops of the embedded map (``tridentnet.models.calibration``)."""
         if precision not in PRECISIONS:
             raise TridentError(f"unknown precision {precision!r}; choose one of {', '.join(PRECISIONS)}")
         if backend not in BACKENDS:
@@ -85,6 +95,13 @@ class FastGenerator:
         if net.config.model != "tridentnet_v2":
             raise TridentError("FastGenerator runs TridentNetV2 (graph plan)")
         self.config, self.precision, self.backend = net.config, precision, backend
+        self.module: Callable[[torch.Tensor, torch.Tensor], Any]
+        if backend == "onnx":
+            from tridentnet.models.onnx import OnnxGenerator
+
+            self._onnx: OnnxGenerator | None = OnnxGenerator(net, precision=precision, calibration=calibration)
+            return
+        self._onnx = None
         work = copy.deepcopy(net).eval()
         for p in work.parameters():
             p.requires_grad_(False)
@@ -99,7 +116,6 @@ class FastGenerator:
                         if isinstance(m, nn.Linear) and not name.startswith("cvae.") or name.startswith("cvae.fusion.")}
                 work = torch.ao.quantization.quantize_dynamic(work, spec, dtype=torch.qint8)
         module = _Generate(work).eval()
-        self.module: Callable[[torch.Tensor, torch.Tensor], Any]
         if backend == "jit":
             with torch.no_grad(), warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -129,6 +145,8 @@ class FastGenerator:
 
     def __call__(self, semantic: torch.Tensor, plan: torch.Tensor) -> Generation:
         """semantic (B, S, S) uint8 class ids, plan (B, P + F, 3) float32 -> the modes, as ``net.generate``."""
+        if self._onnx is not None:
+            return self._onnx(semantic, plan)
         with torch.inference_mode():
             means, covariances, probabilities, trajectory, chosen = self.module(semantic, plan)
         return Generation(means, covariances, probabilities, trajectory, chosen)

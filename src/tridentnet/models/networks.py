@@ -58,10 +58,12 @@ class SemanticEncoder(nn.Module):
     def preprocess(self, semantic: torch.Tensor) -> torch.Tensor:
         """(B, S, S) class ids -> (B, 3, input_size, input_size) normalised encoder input."""
         if self.blocks.numel():
-            ids = semantic.long()
+            ids = semantic.int()  # int32: the codes reach C^4 - 1 = 1,295
             c = self.classes
             code = ((ids[:, 0::2, 0::2] * c + ids[:, 0::2, 1::2]) * c + ids[:, 1::2, 0::2]) * c + ids[:, 1::2, 1::2]
-            return self.blocks[code].permute(0, 3, 1, 2)  # (B, 3, S/2, S/2), channels-last in memory
+            b, h, w = code.shape  # a flat gather (ONNX Gather, not GatherND: several times faster in ONNX Runtime)
+            pixels = self.blocks.index_select(0, code.reshape(-1)).view(b, h, w, 3)
+            return pixels.permute(0, 3, 1, 2)  # (B, 3, S/2, S/2), channels-last in memory
         rgb = self.palette[semantic.long()].permute(0, 3, 1, 2)  # (B, 3, S, S)
         return self.encoder.normalise(rgb).to(self.blocks.dtype)  # the network's dtype (bf16 inference)
 

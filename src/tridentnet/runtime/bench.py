@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from tridentnet.data.dataset import SplitCache, TrajectoryDataset
-from tridentnet.devices import cpu_has_bf16
+from tridentnet.devices import cpu_has_bf16, cpu_identity
 from tridentnet.models import ModelConfig, TrajectoryGenerator, build_model
 from tridentnet.models.fast import FastGenerator
 from tridentnet.models.recipes import recipe_model
@@ -223,23 +223,27 @@ def run_bench(*, quick: bool = False, device: str = "cpu", threads: int = 0,
     torch.manual_seed(0)
     net = build_model(config).eval().to(dev)
     bf16 = [("bf16", "jit")] if cpu_has_bf16() else []  # --quick: bfloat16 only where the CPU has it in hardware
-    paths = paths or ([("fp32", "jit"), *bf16] if quick else
+    paths = paths or ([("fp32", "jit"), *bf16, ("fp32", "onnx"), ("int8", "onnx")] if quick else
                       [("fp32", "jit"), ("fp32", "compile"), ("fp32", "autotune"), ("bf16", "compile"),
-                       ("bf16", "autotune"), ("int8", "jit")])
+                       ("bf16", "autotune"), ("int8", "jit"), ("fp32", "onnx"), ("int8", "onnx")])
     if dev.type != "cpu":
-        paths = [(p, b) for p, b in paths if p != "int8"]
+        paths = [(p, b) for p, b in paths if p != "int8" and b != "onnx"]
+    cpu = cpu_identity()
     result: dict[str, Any] = {
-        "device": torch.cuda.get_device_name(dev) if dev.type == "cuda" else _cpu_name(),
-        "threads": torch.get_num_threads(), "torch": torch.__version__,
-        "forward_gflop_per_sample": 2 * forward_macs(config) / 1e9,
+        "device": torch.cuda.get_device_name(dev) if dev.type == "cuda" else cpu["model"],
+        "cpu_flags": cpu["flags"], "threads": torch.get_num_threads(), "torch": torch.__version__,
+        "date": time.strftime("%Y-%m-%d"), "forward_gflop_per_sample": 2 * forward_macs(config) / 1e9,
         "inference": bench_inference(net, quick, dev, paths),
     }
-    fastest = min(result["inference"]["batch1"].items(), key=lambda kv: kv[1]["median_s"])[0]
-    precision, _, backend = fastest.partition("/") if "/" in fastest else ("fp32", "", "eager")
     if dev.type == "cpu":
+        from tridentnet.models.auto import candidates, measure
+
+        choice = measure(net, candidates())  # measured now, as a first load on this machine would
+        result["auto"] = {"precision": choice.precision, "backend": choice.backend, "reason": choice.reason,
+                          "timings_ms": choice.timings_ms, "rejected": choice.rejected}
         result["online"] = {"eager": bench_online(net, quick, "eager", "fp32")}
-        if backend:
-            result["online"]["fastest"] = bench_online(net, quick, backend, precision)
+        if choice.path != "fp32/eager":
+            result["online"]["auto"] = bench_online(net, quick, choice.backend, choice.precision)
     with tempfile.TemporaryDirectory() as tmp:
         cache = synthetic_cache(Path(tmp), config, 512 if quick else 2048)
         result["assembly"] = bench_assembly(cache, config.variant, quick)
@@ -249,21 +253,10 @@ def run_bench(*, quick: bool = False, device: str = "cpu", threads: int = 0,
     return result
 
 
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    import platform
-
-    return platform.processor() or "cpu"
-
-
 def format_bench(result: dict[str, Any]) -> str:
-    lines = [f"device: {result['device']}, {result['threads']} threads, torch {result['torch']}; one forward pass "
-             f"{result['forward_gflop_per_sample']:.3f} GFLOP per sample"]
+    flags = f" ({' '.join(result['cpu_flags'])})" if result.get("cpu_flags") else ""
+    lines = [f"device: {result['device']}{flags}, {result['threads']} threads, torch {result['torch']}; one forward "
+             f"pass {result['forward_gflop_per_sample']:.3f} GFLOP per sample"]
     for key, title in (("batch1", "batch-1 generate (12 modes + arg-max, from the class-id crop)"),
                        ("batch32", "batch-32 generate")):
         stats = result["inference"][key]
@@ -275,6 +268,12 @@ def format_bench(result: dict[str, Any]) -> str:
             lines.append(f"  {name:32s} {s['median_s'] * 1e3:8.2f} ms  (IQR {s['iqr_s'] * 1e3:5.2f})  "
                          f"{n / s['median_s']:8.0f} samples/s  {base / s['median_s']:5.2f}x eager  "
                          f"{gflops:6.1f} GFLOP/s")
+    if "auto" in result:
+        auto = result["auto"]
+        lines.append(f"auto chose {auto['precision']}/{auto['backend']}: {auto['reason']}")
+        lines.append("  timed (batch 1, ms): " + ", ".join(f"{k} {v:.2f}" for k, v in auto["timings_ms"].items()))
+        for name, why in auto["rejected"].items():
+            lines.append(f"  rejected {name}: {why}")
     for name, o in result.get("online", {}).items():
         lines.append(f"online step ({name}: {o['precision']}/{o['backend']}, {o['steps']} steps): p50 "
                      f"{o['p50_s'] * 1e3:.2f} ms, p99 {o['p99_s'] * 1e3:.2f} ms, max {o['max_s'] * 1e3:.2f} ms")

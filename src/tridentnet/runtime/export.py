@@ -14,32 +14,13 @@ import warnings
 from pathlib import Path
 
 import torch
-from torch import nn
 
 from tridentnet.errors import TridentError
 from tridentnet.files import check_output, write_atomic
 from tridentnet.models import TrajectoryGenerator
 from tridentnet.models.fast import example_inputs
+from tridentnet.models.onnx import ExportedGenerator, onnx_program
 from tridentnet.runtime.config import FORMATS
-
-INPUTS = ("semantic", "plan")
-OUTPUTS = ("modes", "covariances", "probabilities", "trajectory")
-OPSET = 18
-
-
-class ExportedGenerator(nn.Module):
-    """(semantic, plan) -> (modes, covariances, probabilities, trajectory): ``generate`` with plain tensors."""
-
-    def __init__(self, net: TrajectoryGenerator) -> None:
-        super().__init__()
-        if net.config.model != "tridentnet_v2":
-            raise TridentError(f"export: {net.config.name} takes a rasterized plan; export supports TridentNetV2")
-        self.net = net.eval()
-
-    def forward(self, semantic: torch.Tensor, plan: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        gen = self.net.generate_from_context(self.net.context({"semantic": semantic, "plan": plan}), semantic)
-        return gen.means, gen.covariances, gen.probabilities, gen.trajectory
-
 
 ONNX_SINGLE_FILE_BYTES = 1_500_000_000  # below ONNX's 2 GB protobuf limit, the weights stay inside the file
 
@@ -53,20 +34,15 @@ def export(net: TrajectoryGenerator, out: Path, fmt: str, force: bool = False) -
     module = ExportedGenerator(net)
     for p in module.parameters():
         p.requires_grad_(False)
-    inputs = example_inputs(net)
     weight_bytes = sum(p.numel() * p.element_size() for p in module.parameters())
 
     def write(tmp: Path) -> None:
-        with torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            if fmt == "torchscript":
-                torch.jit.save(torch.jit.trace(module, inputs, check_trace=False), str(tmp))
-                return
-            batch = torch.export.Dim("batch", min=1, max=4096)
-            program = torch.onnx.export(module, inputs, None, input_names=list(INPUTS), output_names=list(OUTPUTS),
-                                        dynamic_shapes={"semantic": {0: batch}, "plan": {0: batch}},
-                                        opset_version=OPSET, dynamo=True, verbose=False, optimize=True)
-        assert program is not None  # the dynamo exporter returns the program it built
+        if fmt == "torchscript":
+            with torch.no_grad(), warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                torch.jit.save(torch.jit.trace(module, example_inputs(net), check_trace=False), str(tmp))
+            return
+        program = onnx_program(net)
         if weight_bytes < ONNX_SINGLE_FILE_BYTES:
             program.save(str(tmp), external_data=False)
         else:  # saved under the final name in a private folder, so the model file names its weights file rightly

@@ -86,7 +86,7 @@ class OnlineGenerator:
     @classmethod
     def from_files(cls, model: str | Path, osm: str | Path, semantic: str | Path, *,
                    destination: int | tuple[float, float], start: int | tuple[float, float],
-                   backend: str = "eager", precision: str = "fp32", config: OnlineConfig | None = None,
+                   backend: str = "auto", precision: str = "auto", config: OnlineConfig | None = None,
                    ) -> OnlineGenerator:
         """Everything read from disk once, before the first step: the model (``.safetensors``, ``.ckpt`` or the
         authors' ``.pth``), the OSM map and the semantic map (a GeoTIFF in any CRS, or a PNG with its world file)."""

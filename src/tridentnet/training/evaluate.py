@@ -59,16 +59,27 @@ def evaluate(checkpoint: str | Path, data: str | Path, *, split: str = "test", b
     if selection is not None:
         module.net.config = dataclasses.replace(module.net.config, selection=cast(SelectionName, selection))
     generator: Callable[[dict[str, torch.Tensor]], Generation] = module.net.generate
-    if (precision, backend) != ("fp32", "eager"):
-        from tridentnet.models.fast import FastGenerator
-
-        fast = FastGenerator(module.net, precision=precision, backend=backend)
-        generator = lambda batch: fast(batch["semantic"], batch["plan"])  # noqa: E731
     config = module.net.config
     check_geometry(DatasetMeta.load(Path(data)), config.geometry, config.geometry_fields, model_name=config.name,
                    data_name=str(data))
     loader = loader_for(config, loader or module.loader_config)  # the targets the model was trained on
-    cache = open_split(Path(data), split, loader, Path(cache_dir) if cache_dir is not None else None)
+    cache_root = Path(cache_dir) if cache_dir is not None else None
+    inference: dict[str, Any] = {"precision": precision, "backend": backend}
+    if "auto" in (precision, backend):
+        from tridentnet.models.auto import choose
+
+        choice = choose(module.net, precision, backend)
+        precision, backend = choice.precision, choice.backend
+        inference = {"precision": precision, "backend": backend, "auto": choice.reason}
+    if (precision, backend) != ("fp32", "eager"):
+        from tridentnet.models.fast import FastGenerator
+
+        calibration = None
+        if (precision, backend) == ("int8", "onnx"):  # activation ranges from the data's own training crops
+            calibration, inference["calibration"] = training_crops(Path(data), loader, cache_root, config.variant)
+        fast = FastGenerator(module.net, precision=precision, backend=backend, calibration=calibration)
+        generator = lambda batch: fast(batch["semantic"], batch["plan"])  # noqa: E731
+    cache = open_split(Path(data), split, loader, cache_root)
     if config.model == "tridentnet" and not cache.info["has_raster"]:
         raise TridentError(f"{data}/{split}: the raster baseline needs routed/<j>.png in every segment")
     dataset = TrajectoryDataset(cache, config.variant)
@@ -80,8 +91,25 @@ def evaluate(checkpoint: str | Path, data: str | Path, *, split: str = "test", b
     report = {"checkpoint": str(checkpoint), "data": str(data), "split": split, "samples": len(dataset),
               "drives": int(len(np.unique(cache.info["segment"]))), "recipe": config.recipe,
               "selection": config.selection, "model": config.to_dict(), "loader": to_dict(loader),
-              "inference": {"precision": precision, "backend": backend}}
+              "inference": inference}
     return {**report, **summarize(scored, cache.info, len(dataset))}
+
+
+def training_crops(data: Path, loader: LoaderConfig, cache_dir: Path | None, variant: str,
+                   count: int = 64) -> tuple[tuple[torch.Tensor, torch.Tensor] | None, str]:
+    """``count`` (semantic, plan) inputs spread evenly over the data's train split, for the int8 graph's
+    calibration, and where they came from; (None, ...) where the data has no train split (the embedded map's
+    crops are used then)."""
+    try:
+        cache = open_split(data, "train", loader, cache_dir)
+        dataset = TrajectoryDataset(cache, variant)
+    except TridentError:
+        return None, "crops of the embedded Helsinki map (the data has no train split)"
+    if len(dataset) == 0:
+        return None, "crops of the embedded Helsinki map (the train split is empty)"
+    rows = np.linspace(0, len(dataset) - 1, min(count, len(dataset))).round().astype(int).tolist()
+    batch = dataset.__getitems__(rows)
+    return (batch["semantic"], batch["plan"]), f"{len(rows)} crops spread over {data}/train"
 
 
 @dataclass

@@ -1,0 +1,201 @@
+"""``precision="auto"``, ``backend="auto"``: the fastest inference path that passes on the CPU it runs on.
+
+On first use for a (CPU model and flags, torch and ONNX Runtime versions, thread count, model config) the
+candidate paths of :class:`~tridentnet.models.fast.FastGenerator` are built, checked against the eager float32
+model on realistic inputs (crops and plans of the embedded map, ``models.calibration``) with the tolerances of
+``models.fast.TOLERANCE``, and timed at batch 1 (the online case) in interleaved rounds, about a second each.
+The fastest path that passes is kept; eager float32 is always a candidate, so the choice is never slower than
+eager on that CPU. The choice, its timings and the reasons for each rejection are cached in
+``user_cache_dir()/fastpath.json``, so later loads build only the chosen path. ``TRIDENTNET_FASTPATH=int8/onnx``
+(any PRECISION/BACKEND) pins what auto means without measuring; ``TRIDENTNET_FASTPATH=measure`` measures again.
+
+The candidates: eager and traced (``jit``) float32, ONNX Runtime float32 and static int8, traced dynamic int8,
+and on CPUs with bfloat16 hardware the traced bf16 encoders. ``compile`` and ``autotune`` are left to an
+explicit request: they compile for 30 s to minutes in every new process, which a load should not cost.
+On a GPU ``auto`` is eager float32.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import statistics
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import torch
+
+from tridentnet.devices import cpu_has_bf16, cpu_identity
+from tridentnet.errors import TridentError
+from tridentnet.files import user_cache_dir, write_json
+from tridentnet.models.fast import BACKENDS, PRECISIONS, TOLERANCE, FastGenerator
+from tridentnet.models.networks import Generation, TrajectoryGenerator
+
+CACHE_FILE = "fastpath.json"
+CHECK_SAMPLES = 16
+CHECK_SEED = 1  # the calibration crops are seed 0: the check reads other ones
+ROUNDS, CALLS = 5, 10  # ~50 timed batch-1 calls a candidate
+
+
+@dataclass
+class Choice:
+    precision: str
+    backend: str
+    reason: str
+    timings_ms: dict[str, float] = field(default_factory=dict)  # candidate -> median batch-1 ms
+    rejected: dict[str, str] = field(default_factory=dict)  # candidate -> why
+    cached: bool = False
+
+    @property
+    def path(self) -> str:
+        return f"{self.precision}/{self.backend}"
+
+
+def candidates(precision: str = "auto", backend: str = "auto") -> list[tuple[str, str]]:
+    """The (precision, backend) paths ``auto`` times on this CPU, eager float32 first, narrowed to what the
+    caller fixed."""
+    paths = [("fp32", "eager"), ("fp32", "jit"), ("fp32", "onnx"), ("int8", "onnx"), ("int8", "jit")]
+    if cpu_has_bf16():
+        paths.append(("bf16", "jit"))
+    if precision != "auto" or backend != "auto":
+        paths = [(p, b) for p, b in paths if precision in ("auto", p) and backend in ("auto", b)]
+        if not paths:  # e.g. bf16 on a CPU without it, or compile: the path asked for, measured alone
+            paths = [(precision if precision != "auto" else "fp32", backend if backend != "auto" else "jit")]
+    return paths
+
+
+def _key(net: TrajectoryGenerator, precision: str, backend: str) -> str:
+    import onnxruntime
+
+    identity = {"cpu": cpu_identity(), "torch": torch.__version__, "onnxruntime": onnxruntime.__version__,
+                "threads": torch.get_num_threads(), "config": asdict(net.config), "asked": [precision, backend]}
+    return hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:24]
+
+
+def _read_cache() -> dict[str, Any]:
+    path = user_cache_dir() / CACHE_FILE
+    try:
+        data = json.loads(path.read_text())
+        return data if isinstance(data, dict) else {}
+    except (OSError, ValueError):
+        return {}  # missing or damaged: measured again
+
+
+def _write_cache(key: str, choice: Choice) -> None:
+    folder = user_cache_dir()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        data = _read_cache()
+        record = asdict(choice)
+        record.pop("cached")
+        data[key] = {**record, "cpu": cpu_identity()["model"], "measured": time.strftime("%Y-%m-%d %H:%M:%S")}
+        write_json(folder / CACHE_FILE, data, force=True, what="the fast-path cache")
+    except (OSError, TridentError):
+        pass  # a read-only home: the choice holds for this process only
+
+
+def check(got: Generation, want: Generation, precision: str) -> str | None:
+    """Why ``got`` fails the accuracy check against eager float32 ``want``, or None. The chosen mode may differ
+    only where the eager model itself nearly ties (its probabilities of the two choices within tolerance)."""
+    metres, prob = TOLERANCE[precision]
+    worst = (got.means - want.means).abs().max().item()
+    if not worst <= metres:
+        return f"waypoints off by {worst:.3g} m (tolerance {metres:g})"
+    worst = (got.probabilities - want.probabilities).abs().max().item()
+    if not worst <= prob:
+        return f"probabilities off by {worst:.3g} (tolerance {prob:g})"
+    rows = torch.arange(len(want.chosen))
+    gap = (want.probabilities[rows, got.chosen] - want.probabilities[rows, want.chosen]).abs()
+    if bool((gap > prob).any()):
+        return f"a different mode chosen on {int((got.chosen != want.chosen).sum())} of {len(rows)} inputs"
+    return None
+
+
+def _time_batch1(paths: dict[str, Any], inputs: tuple[torch.Tensor, torch.Tensor]) -> dict[str, float]:
+    semantic, plan = inputs[0][:1], inputs[1][:1]
+    for fn in paths.values():
+        for _ in range(3):
+            fn(semantic, plan)
+    samples: dict[str, list[float]] = {name: [] for name in paths}
+    for _ in range(ROUNDS):
+        for name, fn in paths.items():
+            for _ in range(CALLS):
+                start = time.perf_counter()
+                fn(semantic, plan)
+                samples[name].append(time.perf_counter() - start)
+    return {name: statistics.median(v) * 1e3 for name, v in samples.items()}
+
+
+def choose(net: TrajectoryGenerator, precision: str = "auto", backend: str = "auto", *,
+           refresh: bool = False, inputs: tuple[torch.Tensor, torch.Tensor] | None = None) -> Choice:
+    """The path ``FastGenerator`` should run for ``net`` here (cached per CPU; ``refresh`` measures again).
+    ``inputs``: the check inputs (default: crops and plans of the embedded map)."""
+    for value, allowed, what in ((precision, PRECISIONS, "precision"), (backend, BACKENDS, "backend")):
+        if value != "auto" and value not in allowed:
+            raise TridentError(f"unknown {what} {value!r}; choose auto or one of {', '.join(allowed)}")
+    device = next(net.parameters()).device
+    if device.type != "cpu":
+        return Choice(precision if precision != "auto" else "fp32", backend if backend != "auto" else "eager",
+                      f"on {device.type}, auto runs eager float32")
+    pinned = os.environ.get("TRIDENTNET_FASTPATH", "")
+    if "/" in pinned:  # a deployment (or a test suite) that fixes what auto means
+        p, _, b = pinned.partition("/")
+        if p not in PRECISIONS or b not in BACKENDS:
+            raise TridentError(f"TRIDENTNET_FASTPATH={pinned!r}: expected PRECISION/BACKEND (e.g. int8/onnx) or "
+                               "measure")
+        return Choice(p if precision == "auto" else precision, b if backend == "auto" else backend,
+                      "pinned by TRIDENTNET_FASTPATH")
+    key = _key(net, precision, backend)
+    if not refresh and pinned != "measure":
+        record = _read_cache().get(key)
+        if isinstance(record, dict) and {"precision", "backend", "reason"} <= set(record):
+            return Choice(record["precision"], record["backend"], record["reason"],
+                          dict(record.get("timings_ms", {})), dict(record.get("rejected", {})), cached=True)
+    print("tridentnet: timing the inference paths on this CPU, once (about a minute; cached in "
+          f"{user_cache_dir() / CACHE_FILE})", file=sys.stderr, flush=True)
+    choice = measure(net, candidates(precision, backend), inputs)
+    _write_cache(key, choice)
+    return choice
+
+
+def measure(net: TrajectoryGenerator, paths: list[tuple[str, str]],
+            inputs: tuple[torch.Tensor, torch.Tensor] | None = None) -> Choice:
+    """Build, check and time ``paths`` (and eager float32, the baseline); the fastest of ``paths`` that passes,
+    or eager float32 where none does."""
+    if inputs is None:
+        from tridentnet.models.calibration import map_inputs
+
+        inputs = map_inputs(net.config, CHECK_SAMPLES, seed=CHECK_SEED)
+    net = net.eval()
+    with torch.inference_mode():
+        want = net.generate({"semantic": inputs[0], "plan": inputs[1]})
+    built: dict[str, Any] = {"fp32/eager": lambda s, p: net.generate({"semantic": s, "plan": p})}
+    rejected: dict[str, str] = {}
+    for precision, backend in paths:
+        name = f"{precision}/{backend}"
+        if name in built:
+            continue
+        try:
+            fast = FastGenerator(net, precision=precision, backend=backend)
+            why = check(fast(*inputs), want, precision)
+        except Exception as err:  # a path this machine cannot build (a missing kernel, a library's error)
+            why = f"could not be built here: {type(err).__name__}: {str(err).splitlines()[0][:160] if str(err) else ''}"
+        if why:
+            rejected[name] = why
+        else:
+            built[name] = fast
+    with torch.inference_mode():
+        timings = _time_batch1(built, inputs)
+    eligible = [name for name in timings if tuple(name.split("/")) in paths] or ["fp32/eager"]
+    best = min(eligible, key=timings.__getitem__)
+    eager = timings["fp32/eager"]
+    precision, _, backend = best.partition("/")
+    if best == "fp32/eager":
+        reason = f"nothing that passed was faster than eager float32 ({eager:.2f} ms at batch 1)"
+    else:
+        reason = (f"the fastest of {len(timings)} passing paths at batch 1: {timings[best]:.2f} ms against eager "
+                  f"float32's {eager:.2f} ms ({eager / timings[best]:.2f}x)")
+    return Choice(precision, backend, reason, {k: round(v, 3) for k, v in timings.items()}, rejected)

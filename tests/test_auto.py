@@ -1,0 +1,129 @@
+"""backend="auto": the fastest path that passes the accuracy check, measured once per CPU and cached."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+import tridentnet.models.auto as auto
+from tridentnet.errors import TridentError
+from tridentnet.models import Generation, build_model
+from tridentnet.models.recipes import recipe_model
+from tridentnet.runtime.bench import example_batch
+
+FEW = [("fp32", "eager"), ("fp32", "jit"), ("int8", "jit")]  # cheap to build: no ONNX export here
+
+
+@pytest.fixture(scope="module")
+def net():  # type: ignore[no-untyped-def]
+    torch.manual_seed(3)
+    return build_model(recipe_model("default")).eval()
+
+
+@pytest.fixture()
+def inputs(net):  # type: ignore[no-untyped-def]
+    batch = example_batch(net.config, 4, seed=2)
+    batch["plan"][..., 1] += torch.linspace(-3, 3, 4)[:, None]
+    return batch["semantic"], batch["plan"]
+
+
+@pytest.fixture()
+def measuring(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """auto as a user meets it (the suite pins it to eager: conftest.py), with a fresh user cache."""
+    monkeypatch.delenv("TRIDENTNET_FASTPATH", raising=False)
+    monkeypatch.setenv("TRIDENTNET_CACHE", str(tmp_path))
+    monkeypatch.setattr(auto, "candidates", lambda precision="auto", backend="auto": FEW)
+    return tmp_path
+
+
+def test_the_choice_is_the_fastest_path_that_passes(net, inputs) -> None:  # type: ignore[no-untyped-def]
+    choice = auto.measure(net, FEW, inputs)
+    assert set(choice.timings_ms) == {"fp32/eager", "fp32/jit", "int8/jit"} and not choice.rejected
+    assert choice.timings_ms[choice.path] == min(choice.timings_ms.values())
+    assert f"{choice.timings_ms['fp32/eager']:.2f} ms" in choice.reason
+
+
+def test_a_path_outside_the_tolerance_is_never_chosen(net, inputs,  # type: ignore[no-untyped-def]
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """int8 is ~1e-3 m off eager: under a tolerance of 1e-9 m it must be rejected, whatever its speed."""
+    monkeypatch.setitem(auto.TOLERANCE, "int8", (1e-9, 1e-9))
+    choice = auto.measure(net, FEW, inputs)
+    assert "int8/jit" not in choice.timings_ms
+    assert choice.rejected["int8/jit"].startswith("waypoints off by")
+    assert choice.path in ("fp32/eager", "fp32/jit")
+
+
+def test_a_fixed_precision_is_kept(net, inputs) -> None:  # type: ignore[no-untyped-def]
+    """precision="int8", backend="auto": an int8 path, even where eager float32 (always timed) is faster."""
+    paths = [p for p in FEW if p[0] == "int8"]
+    assert auto.candidates("int8", "auto")[0][0] == "int8"
+    choice = auto.measure(net, paths, inputs)
+    assert choice.precision == "int8" and "fp32/eager" in choice.timings_ms
+
+
+def test_the_choice_is_cached_per_cpu_and_model(net, inputs, measuring: Path,  # type: ignore[no-untyped-def]
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    first = auto.choose(net, inputs=inputs)
+    assert not first.cached
+    record = json.loads((measuring / auto.CACHE_FILE).read_text())
+    assert len(record) == 1 and next(iter(record.values()))["backend"] == first.backend
+    calls: list[str] = []
+
+    def stub(model, paths, inputs=None):  # type: ignore[no-untyped-def]
+        calls.append(model.config.recipe)
+        return auto.Choice("fp32", "eager", "stub")
+
+    monkeypatch.setattr(auto, "measure", stub)
+    again = auto.choose(net, inputs=inputs)
+    assert again.cached and again.path == first.path and not calls
+    auto.choose(build_model(recipe_model("reference")), inputs=inputs)  # another config: measured on its own
+    assert calls == ["reference"]
+    assert len(json.loads((measuring / auto.CACHE_FILE).read_text())) == 2
+
+
+def test_a_damaged_cache_is_measured_again(net, inputs, measuring: Path) -> None:  # type: ignore[no-untyped-def]
+    (measuring / auto.CACHE_FILE).write_text("{not json")
+    choice = auto.choose(net, inputs=inputs)
+    assert not choice.cached
+    assert json.loads((measuring / auto.CACHE_FILE).read_text())  # rewritten whole
+
+
+def test_pinned_paths_and_bad_pins(net, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
+    monkeypatch.setenv("TRIDENTNET_FASTPATH", "int8/jit")
+    choice = auto.choose(net)
+    assert (choice.precision, choice.backend) == ("int8", "jit") and "TRIDENTNET_FASTPATH" in choice.reason
+    monkeypatch.setenv("TRIDENTNET_FASTPATH", "int4/jit")
+    with pytest.raises(TridentError, match="expected PRECISION/BACKEND"):
+        auto.choose(net)
+    with pytest.raises(TridentError, match="unknown backend 'fast'"):
+        auto.choose(net, backend="fast")
+
+
+def test_load_defaults_to_auto(model_file: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from tridentnet.api import load
+
+    monkeypatch.setenv("TRIDENTNET_FASTPATH", "int8/jit")
+    model = load(model_file)
+    assert (model.precision, model.backend) == ("int8", "jit") and model.choice is not None
+    exact = load(model_file, backend="eager", precision="fp32")
+    assert exact.choice is None and exact._fast is None
+
+
+def _generation(probabilities: list[list[float]], chosen: list[int]) -> Generation:
+    p = torch.tensor(probabilities)
+    b, k = p.shape
+    means = torch.zeros(b, k, 10, 2)
+    return Generation(means, torch.zeros(b, k, 10, 2, 2), p, means[:, 0], torch.tensor(chosen))
+
+
+def test_the_check_allows_another_mode_only_on_a_near_tie() -> None:
+    want = _generation([[0.5, 0.495, 0.005], [0.9, 0.05, 0.05]], [0, 0])
+    tie = _generation([[0.5, 0.495, 0.005], [0.9, 0.05, 0.05]], [1, 0])  # eager's own gap: 0.005 < 0.02
+    assert auto.check(tie, want, "int8") is None
+    wrong = _generation([[0.5, 0.495, 0.005], [0.9, 0.05, 0.05]], [0, 1])  # gap 0.85
+    assert auto.check(wrong, want, "int8") == "a different mode chosen on 1 of 2 inputs"
+    off = _generation([[0.45, 0.545, 0.005], [0.9, 0.05, 0.05]], [0, 0])
+    assert auto.check(off, want, "int8").startswith("probabilities off by 0.05")
