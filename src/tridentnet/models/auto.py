@@ -122,6 +122,7 @@ def _time_batch1(paths: dict[str, Any], inputs: tuple[torch.Tensor, torch.Tensor
     samples: dict[str, list[float]] = {name: [] for name in paths}
     for _ in range(ROUNDS):
         for name, fn in paths.items():
+            fn(semantic, plan)  # untimed: the previous path's threads may still spin (runtime.bench.compare)
             for _ in range(CALLS):
                 start = time.perf_counter()
                 fn(semantic, plan)

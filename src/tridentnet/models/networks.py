@@ -58,14 +58,30 @@ class SemanticEncoder(nn.Module):
     def preprocess(self, semantic: torch.Tensor) -> torch.Tensor:
         """(B, S, S) class ids -> (B, 3, input_size, input_size) normalised encoder input."""
         if self.blocks.numel():
-            ids = semantic.int()  # int32: the codes reach C^4 - 1 = 1,295
+            ids = semantic.short()  # int16: the codes reach C^4 - 1 = 1,295; a third faster than int32 here
             c = self.classes
             code = ((ids[:, 0::2, 0::2] * c + ids[:, 0::2, 1::2]) * c + ids[:, 1::2, 0::2]) * c + ids[:, 1::2, 1::2]
-            b, h, w = code.shape  # a flat gather (ONNX Gather, not GatherND: several times faster in ONNX Runtime)
-            pixels = self.blocks.index_select(0, code.reshape(-1)).view(b, h, w, 3)
+            b, h, w = code.shape
+            pixels = self.blocks.index_select(0, code.reshape(-1).int()).view(b, h, w, 3)
             return pixels.permute(0, 3, 1, 2)  # (B, 3, S/2, S/2), channels-last in memory
         rgb = self.palette[semantic.long()].permute(0, 3, 1, 2)  # (B, 3, S, S)
         return self.encoder.normalise(rgb).to(self.blocks.dtype)  # the network's dtype (bf16 inference)
+
+    def preprocess_numpy(self, semantic: np.ndarray) -> np.ndarray | None:
+        """``preprocess`` in NumPy, the same numbers: (B, S, S) uint8 class ids -> (B, 3, S/2, S/2) float32,
+        contiguous. For a caller whose own threads run next (ONNX Runtime, tridentnet.models.onnx): PyTorch's
+        parallel elementwise operations leave their OpenMP threads spinning, which halves the next library's
+        speed on two cores. Only with the block table (area resize at half size); else None."""
+        if not self.blocks.numel():
+            return None
+        ids = semantic.astype(np.int16)
+        c = self.classes
+        code = ((ids[:, 0::2, 0::2] * c + ids[:, 0::2, 1::2]) * c + ids[:, 1::2, 0::2]) * c + ids[:, 1::2, 1::2]
+        planar = self.blocks.t().contiguous().float().numpy()  # (3, C^4): each channel gathered as one plane
+        out = np.empty((len(code), 3, *code.shape[1:]), np.float32)
+        for b in range(len(code)):  # per sample: a planar gather is already in (3, h, w) order
+            np.take(planar, code[b], axis=1, out=out[b])
+        return out
 
     def forward(self, semantic: torch.Tensor) -> torch.Tensor:
         return self.encoder.embed(self.preprocess(semantic))
@@ -101,15 +117,20 @@ class TrajectoryGenerator(nn.Module):
             plan = plan * plan.new_tensor([-1.0, -1.0, 1.0])
         return plan
 
-    def context(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """h_m (B, 128) from the batch's plan and semantic crop.
+    def context(self, batch: dict[str, torch.Tensor], encoder_input: torch.Tensor | None = None) -> torch.Tensor:
+        """h_m (B, 128) from the batch's plan and semantic crop. ``encoder_input``: the semantic encoder's input
+        (B, 3, s, s), ``semantic_encoder.preprocess(batch["semantic"])``, where it was computed already (the
+        onnx backend computes it in PyTorch, outside its graph).
 
         Mixed precision stops here: the encoders (nearly all the arithmetic) may run in bfloat16 (under
         autocast, or converted by tridentnet.models.fast), the CVAE always runs in float32 — its waypoints
         are metres up to 30 m, which bfloat16's 8-bit mantissa would round to ~0.1 m (results/bench.md)."""
         plan = self._plan(batch)
         h_plan = self.plan_encoder(plan.to(self.plan_encoder_dtype))
-        h_sem = self.semantic_encoder(batch["semantic"])
+        if encoder_input is None:
+            h_sem = self.semantic_encoder(batch["semantic"])
+        else:
+            h_sem = self.semantic_encoder.encoder.embed(encoder_input)
         with _float32(h_sem):
             return self.cvae.context(h_plan.float(), h_sem.float())
 

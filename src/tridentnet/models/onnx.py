@@ -1,9 +1,10 @@
 """The generator as an ONNX graph, run by ONNX Runtime: the fast path on CPUs without bfloat16 hardware.
 
 ``OnnxGenerator(net, precision="fp32" | "int8")`` is called like ``FastGenerator`` on (semantic, plan). The
-graph is the whole ``generate`` (class-id lookup, both encoders, the CVAE's 12 modes, the mode selection), so
-one ``InferenceSession.run`` replaces a few hundred PyTorch calls; ONNX Runtime's graph optimisations fuse
-its layers (convolutions with their activations, in its blocked NCHWc layout).
+class-id lookup runs in NumPy before it; the graph is the rest of ``generate`` (both encoders, the CVAE's 12
+modes, the mode selection), so one ``InferenceSession.run`` replaces a few hundred PyTorch calls; ONNX
+Runtime's graph optimisations fuse its layers (convolutions with their activations, in its blocked NCHWc
+layout).
 
 ``int8`` is ONNX Runtime's static quantisation (``onnxruntime.quantization.quantize_static``, QDQ format) of
 the encoders' large layers only -- the four convolutions, the 7,744 x 1,024 layer and the plan MLP -- with
@@ -12,9 +13,9 @@ bits and saturates with full 8-bit weights) and activation ranges calibrated on 
 (``tridentnet.models.calibration``: crops of the embedded Helsinki map, or a dataset's own). The CVAE stays
 float32: its waypoints are metres up to 30 m.
 
-Building a graph takes half a minute (the export ~25 s, the int8 calibration ~15 s more), so the files are kept in the
-user cache (``tridentnet.files.user_cache_dir``), named by a digest of the weights, the config and the
-library versions.
+Building a graph takes half a minute (the export ~25 s, the int8 calibration ~15 s more), so the files are
+kept in the user cache (``tridentnet.files.user_cache_dir``), named by a digest of the weights, the config
+and the library versions.
 """
 
 from __future__ import annotations
@@ -34,11 +35,12 @@ from torch import nn
 
 from tridentnet.errors import TridentError
 from tridentnet.files import user_cache_dir, write_atomic
-from tridentnet.models.networks import Generation, TrajectoryGenerator
+from tridentnet.models.networks import Generation, SemanticEncoder, TrajectoryGenerator
 
 INPUTS = ("semantic", "plan")
 OUTPUTS = ("modes", "covariances", "probabilities", "trajectory")
 OPSET = 18
+GRAPH = "encoded-1"  # what the cached graph computes: bump it when EncodedGenerator or the quantiser changes
 ONNX_PRECISIONS = ("fp32", "int8")
 CALIBRATION_SAMPLES = 64
 # the layers int8 quantises, by their module path in the exported graph's node names
@@ -46,20 +48,30 @@ QUANTISED_SCOPES = ("net.semantic_encoder", "net.plan_encoder.mlp")
 
 
 class ExportedGenerator(nn.Module):
-    """(semantic, plan) -> (modes, covariances, probabilities, trajectory[, chosen]): ``generate`` with plain
-    tensors, the graph ``tridentnet export`` writes and ``OnnxGenerator`` runs (``chosen``: the mode's index)."""
+    """(semantic, plan) -> (modes, covariances, probabilities, trajectory): ``generate`` with plain tensors, the
+    graph ``tridentnet export`` writes."""
 
-    def __init__(self, net: TrajectoryGenerator, with_chosen: bool = False) -> None:
+    def __init__(self, net: TrajectoryGenerator) -> None:
         super().__init__()
         if net.config.model != "tridentnet_v2":
             raise TridentError(f"export: {net.config.name} takes a rasterized plan; export supports TridentNetV2")
         self.net = net.eval()
-        self.with_chosen = with_chosen
 
     def forward(self, semantic: torch.Tensor, plan: torch.Tensor) -> tuple[torch.Tensor, ...]:
         gen = self.net.generate_from_context(self.net.context({"semantic": semantic, "plan": plan}), semantic)
-        out = (gen.means, gen.covariances, gen.probabilities, gen.trajectory)
-        return (*out, gen.chosen) if self.with_chosen else out
+        return gen.means, gen.covariances, gen.probabilities, gen.trajectory
+
+
+class EncodedGenerator(ExportedGenerator):
+    """(encoder input, semantic, plan) -> the four outputs and ``chosen``: the onnx backend's graph. The class-id
+    lookup (``SemanticEncoder.preprocess_numpy``) runs before it: at batch 32 it takes ~10 ms in NumPy against
+    37 ms as ONNX Runtime's strided slices and gather; ``semantic`` still feeds the drivable mode selection."""
+
+    def forward(self, encoder_input: torch.Tensor, semantic: torch.Tensor,  # type: ignore[override]
+                plan: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        h_m = self.net.context({"semantic": semantic, "plan": plan}, encoder_input)
+        gen = self.net.generate_from_context(h_m, semantic)
+        return gen.means, gen.covariances, gen.probabilities, gen.trajectory, gen.chosen
 
 
 def model_digest(net: TrajectoryGenerator) -> str:
@@ -68,35 +80,43 @@ def model_digest(net: TrajectoryGenerator) -> str:
 
     h = hashlib.sha256()
     h.update(json.dumps(asdict(net.config), sort_keys=True, default=str).encode())
-    h.update(f"torch {torch.__version__} onnxruntime {onnxruntime.__version__} opset {OPSET}".encode())
+    h.update(f"torch {torch.__version__} onnxruntime {onnxruntime.__version__} opset {OPSET} {GRAPH}".encode())
     for name, tensor in sorted(net.state_dict().items()):
         h.update(name.encode())
         h.update(tensor.detach().cpu().contiguous().numpy().tobytes())
     return h.hexdigest()[:24]
 
 
-def onnx_program(net: TrajectoryGenerator, with_chosen: bool = False) -> Any:
-    """The dynamo exporter's ``ONNXProgram`` of ``generate`` with a dynamic batch size (optimised: constants
-    folded, ~350 nodes; ~25 s on two cores). ``tridentnet export`` saves it; the onnx backend caches it."""
+def onnx_program(net: TrajectoryGenerator, encoded: bool = False) -> Any:
+    """The dynamo exporter's ``ONNXProgram`` of ``generate`` (``encoded``: of :class:`EncodedGenerator`) with a
+    dynamic batch size, optimised (constants folded, ~350 nodes; ~25 s on two cores). ``tridentnet export``
+    saves the plain one; the onnx backend caches the encoded one."""
     from tridentnet.models.fast import example_inputs
 
-    module = ExportedGenerator(net, with_chosen=with_chosen)
+    module = EncodedGenerator(net) if encoded else ExportedGenerator(net)
     for p in module.parameters():
         p.requires_grad_(False)
+    semantic, plan = example_inputs(net)
     batch = torch.export.Dim("batch", min=1, max=4096)
-    outputs = [*OUTPUTS, "chosen"] if with_chosen else list(OUTPUTS)
+    if encoded:
+        with torch.no_grad():
+            x = net.semantic_encoder.preprocess(semantic).contiguous()
+        inputs: tuple[torch.Tensor, ...] = (x, semantic, plan)
+        names, outputs = ["encoder_input", *INPUTS], [*OUTPUTS, "chosen"]
+    else:
+        inputs, names, outputs = (semantic, plan), list(INPUTS), list(OUTPUTS)
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        program = torch.onnx.export(module, example_inputs(net), None, input_names=list(INPUTS), output_names=outputs,
-                                    dynamic_shapes={"semantic": {0: batch}, "plan": {0: batch}},
+        program = torch.onnx.export(module, inputs, None, input_names=names, output_names=outputs,
+                                    dynamic_shapes={name: {0: batch} for name in names},
                                     opset_version=OPSET, dynamo=True, verbose=False, optimize=True)
     assert program is not None  # the dynamo exporter returns the program it built
     return program
 
 
 def write_onnx(net: TrajectoryGenerator, out: Path) -> None:
-    """The float32 graph, with ``chosen`` as a fifth output, as one file (46 MB of weights inside)."""
-    onnx_program(net, with_chosen=True).save(str(out), external_data=False)
+    """The onnx backend's float32 graph as one file (46 MB of weights inside)."""
+    onnx_program(net, encoded=True).save(str(out), external_data=False)
 
 
 def _quantised_nodes(model: Any) -> list[str]:
@@ -109,9 +129,11 @@ def _quantised_nodes(model: Any) -> list[str]:
     return nodes
 
 
-def quantise(source: Path, out: Path, calibration: tuple[torch.Tensor, torch.Tensor]) -> None:
+def quantise(source: Path, out: Path, calibration: tuple[torch.Tensor, torch.Tensor],
+             encoder: SemanticEncoder) -> None:
     """Static int8 (QDQ) of the encoders' convolutions and large products, calibrated on ``calibration``
-    (semantic (N, S, S) uint8, plan (N, P + F, 3)), one sample a step as the graph runs online."""
+    (semantic (N, S, S) uint8, plan (N, P + F, 3)), one sample a step as the graph runs online; ``preprocess``
+    (the model's) gives the graph's encoder input from a crop."""
     import onnx
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
 
@@ -126,7 +148,7 @@ def quantise(source: Path, out: Path, calibration: tuple[torch.Tensor, torch.Ten
 
         def get_next(self) -> dict[str, np.ndarray] | None:
             i = next(self.items, None)
-            return None if i is None else {"semantic": semantic[i : i + 1].numpy(), "plan": plan[i : i + 1].numpy()}
+            return None if i is None else _feed(encoder, semantic[i : i + 1], plan[i : i + 1])
 
     root = logging.getLogger()
     level = root.level
@@ -163,11 +185,22 @@ def onnx_file(net: TrajectoryGenerator, precision: str,
         data = calibration
         with tempfile.TemporaryDirectory() as tmp:  # the quantiser writes its own scratch files beside it
             def write(path: Path) -> None:
-                quantise(fp32, Path(tmp) / "q.onnx", data)
+                quantise(fp32, Path(tmp) / "q.onnx", data, net.semantic_encoder)
                 Path(tmp, "q.onnx").replace(path)
 
             write_atomic(int8, write, force=True, what="the ONNX cache")
     return int8
+
+
+@torch.inference_mode()
+def _feed(encoder: SemanticEncoder, semantic: torch.Tensor, plan: torch.Tensor) -> dict[str, np.ndarray]:
+    """The graph's inputs; the encoder input computed in NumPy where the model allows (no torch threads left
+    spinning beside ONNX Runtime's: SemanticEncoder.preprocess_numpy)."""
+    ids = np.ascontiguousarray(semantic.cpu().numpy(), np.uint8)
+    x = encoder.preprocess_numpy(ids)
+    if x is None:
+        x = np.ascontiguousarray(encoder.preprocess(semantic.cpu()).numpy(), np.float32)
+    return {"encoder_input": x, "semantic": ids, "plan": np.ascontiguousarray(plan.detach().cpu().numpy(), np.float32)}
 
 
 def _inputs_digest(inputs: tuple[torch.Tensor, torch.Tensor]) -> str:
@@ -187,6 +220,7 @@ class OnnxGenerator:
         if net.config.model != "tridentnet_v2":
             raise TridentError("the onnx backend runs TridentNetV2 (graph plan)")
         self.config, self.precision = net.config, precision
+        self.encoder = net.semantic_encoder  # its table is read, never changed
         self.path = onnx_file(net, precision, calibration)
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads or torch.get_num_threads()
@@ -197,8 +231,6 @@ class OnnxGenerator:
 
     def __call__(self, semantic: torch.Tensor, plan: torch.Tensor) -> Generation:
         """semantic (B, S, S) uint8 class ids, plan (B, P + F, 3) float32 -> the modes, as ``net.generate``."""
-        feed: dict[str, Any] = {"semantic": np.ascontiguousarray(semantic.cpu().numpy(), np.uint8),
-                                "plan": np.ascontiguousarray(plan.detach().cpu().numpy(), np.float32)}
-        means, covariances, probabilities, trajectory, chosen = (torch.from_numpy(a)
-                                                                 for a in self.session.run(None, feed))
+        means, covariances, probabilities, trajectory, chosen = (
+            torch.from_numpy(a) for a in self.session.run(None, _feed(self.encoder, semantic, plan)))
         return Generation(means, covariances, probabilities, trajectory, chosen)

@@ -63,6 +63,8 @@ def compare(fns: dict[str, Callable[[], Any]], warmup: int, rounds: int, repeats
     samples: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(rounds):
         for name, fn in fns.items():
+            fn()  # untimed: the previous path's library may leave its threads spinning (PyTorch's OpenMP pool
+            fn()  # after a parallel operation slows ONNX Runtime's next call by ~4 ms on two cores)
             samples[name] += _timed(fn, repeats)
     stats = {}
     for name, values in samples.items():
@@ -223,9 +225,12 @@ def run_bench(*, quick: bool = False, device: str = "cpu", threads: int = 0,
     torch.manual_seed(0)
     net = build_model(config).eval().to(dev)
     bf16 = [("bf16", "jit")] if cpu_has_bf16() else []  # --quick: bfloat16 only where the CPU has it in hardware
+    # bf16 compiled only where the CPU has it in hardware: emulated (AVX2) it is slower than float32 and
+    # autotuning it takes many minutes; traced bf16 shows that cost cheaply
+    compiled_bf16 = [("bf16", "compile"), ("bf16", "autotune")] if cpu_has_bf16() else [("bf16", "jit")]
     paths = paths or ([("fp32", "jit"), *bf16, ("fp32", "onnx"), ("int8", "onnx")] if quick else
-                      [("fp32", "jit"), ("fp32", "compile"), ("fp32", "autotune"), ("bf16", "compile"),
-                       ("bf16", "autotune"), ("int8", "jit"), ("fp32", "onnx"), ("int8", "onnx")])
+                      [("fp32", "jit"), ("fp32", "compile"), ("fp32", "autotune"), *compiled_bf16, ("int8", "jit"),
+                       ("fp32", "onnx"), ("int8", "onnx")])
     if dev.type != "cpu":
         paths = [(p, b) for p, b in paths if p != "int8" and b != "onnx"]
     cpu = cpu_identity()

@@ -43,6 +43,10 @@ class OnlineConfig:
     arrive_distance_m: float = 5.0  # the destination is reached within this distance (along the route)
     track_window_m: float = 30.0  # the route's stretch searched for the ego, around the last match
     sample: SampleConfig = field(default_factory=SampleConfig)
+    # OpenCV's threads for the crop (cv2.setNumThreads, process-wide; None leaves them): one 400 x 400 warp is
+    # faster on one, and OpenCV's pool left spinning slows the model's next call (2 AVX2 cores, int8/onnx:
+    # step p50 8.3 -> 6.9 ms, p99 12.2 -> 8.9 ms; results/bench.md)
+    opencv_threads: int | None = 1
 
 
 @dataclass
@@ -75,6 +79,10 @@ class OnlineGenerator:
         check_same(model.config.geometry, Geometry(traversed=sample.traversed, planned=sample.planned,
                                                    crop_size=sample.crop_size), model_name=model.config.name,
                    other_name="online config", fields=("traversed", "planned", "crop_size"))
+        if self.config.opencv_threads is not None:
+            import cv2
+
+            cv2.setNumThreads(self.config.opencv_threads)
         self.planner = Planner(road_map)
         if route is None:
             if destination is None or start is None:
