@@ -37,7 +37,7 @@ from tridentnet.models.networks import Generation, TrajectoryGenerator
 CACHE_FILE = "fastpath.json"
 CHECK_SAMPLES = 16
 CHECK_SEED = 1  # the calibration crops are seed 0: the check reads other ones
-ROUNDS, CALLS = 5, 10  # ~50 timed batch-1 calls a candidate
+ROUNDS, CALLS, WARM = 7, 12, 3  # 84 timed batch-1 calls a candidate, after 3 untimed in each round
 
 
 @dataclass
@@ -122,7 +122,8 @@ def _time_batch1(paths: dict[str, Any], inputs: tuple[torch.Tensor, torch.Tensor
     samples: dict[str, list[float]] = {name: [] for name in paths}
     for _ in range(ROUNDS):
         for name, fn in paths.items():
-            fn(semantic, plan)  # untimed: the previous path's threads may still spin (runtime.bench.compare)
+            for _ in range(WARM):  # untimed: the previous path's threads may still spin (runtime.bench.compare)
+                fn(semantic, plan)
             for _ in range(CALLS):
                 start = time.perf_counter()
                 fn(semantic, plan)

@@ -55,16 +55,18 @@ def _timed(fn: Callable[[], Any], repeats: int) -> list[float]:
     return out
 
 
-def compare(fns: dict[str, Callable[[], Any]], warmup: int, rounds: int, repeats: int) -> dict[str, dict[str, float]]:
-    """Median and interquartile range (seconds) of each function, interleaved round by round."""
+def compare(fns: dict[str, Callable[[], Any]], warmup: int, rounds: int, repeats: int,
+            settle: int = 3) -> dict[str, dict[str, float]]:
+    """Median and interquartile range (seconds) of each function, interleaved round by round, each round's
+    block of ``repeats`` timed calls after ``settle`` untimed ones."""
     for fn in fns.values():
         for _ in range(warmup):
             fn()
     samples: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(rounds):
         for name, fn in fns.items():
-            fn()  # untimed: the previous path's library may leave its threads spinning (PyTorch's OpenMP pool
-            fn()  # after a parallel operation slows ONNX Runtime's next call by ~4 ms on two cores)
+            for _ in range(settle):  # the previous path's library may leave its threads spinning (PyTorch's
+                fn()  # OpenMP pool after a parallel operation slows ONNX Runtime's next call by ~4 ms on two cores)
             samples[name] += _timed(fn, repeats)
     stats = {}
     for name, values in samples.items():
@@ -120,7 +122,8 @@ def bench_inference(net: TrajectoryGenerator, quick: bool, device: torch.device,
         for name, f in fast.items():
             fns[name] = functools.partial(f, batch["semantic"], batch["plan"])
         reps = repeats if batch_size == 1 else max(2, repeats // 10)
-        out[f"batch{batch_size}"] = compare(fns, warmup=3, rounds=rounds, repeats=reps)
+        out[f"batch{batch_size}"] = compare(fns, warmup=3, rounds=rounds, repeats=reps,
+                                            settle=3 if batch_size == 1 else 1)
     return out
 
 
