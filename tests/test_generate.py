@@ -111,11 +111,13 @@ def _numpy_kernels() -> str:
 
 
 def test_same_seed_same_bytes(town: Path, tmp_path: Path) -> None:
+    """... also with --recordings, which adds the drives as recordings elsewhere and changes no dataset byte."""
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
     generate(town, a, preset_config("nominal", 60, seed=5), workers=2)
-    generate(town, b, preset_config("nominal", 60, seed=5), workers=1)
+    generate(town, b, preset_config("nominal", 60, seed=5), workers=1, recordings=tmp_path / "rec")
     generate(town, c, preset_config("nominal", 60, seed=6), workers=2)
     assert _digest(a) == _digest(b)
+    _recordings_match_the_frames(b, tmp_path / "rec")
     assert _digest(a) != _digest(c)
     meta = json.loads((a / "meta.json").read_text())
     assert meta.pop("geometry") == dataclasses.asdict(GEOMETRY)  # the one block the redesign added
@@ -302,3 +304,20 @@ def test_warped_training_drives_leave_the_test_split_alone(town: Path, tmp_path:
     for r in routes:  # every node of every training route in the training region of the unstretched map
         coords = road_map.node_xy(r["osm_nodes"])[:, axis]
         assert (coords < split["threshold_m"] - split["buffer_m"]).all()
+
+
+def _recordings_match_the_frames(data: Path, recordings: Path) -> None:
+    """Every drive's bag and CSV hold its frames' clock, GPS fixes and localisation poses."""
+    from tridentnet.recordings import read_recording
+
+    segments = sorted(data.glob("*/[0-9][0-9][0-9][0-9]"))
+    assert segments and "ODbL" in (recordings / "NOTICE.md").read_text()
+    for segment in segments:
+        frames = [json.loads((segment / "graphs" / f"{j}.json").read_text())
+                  for j in range(len(list((segment / "graphs").glob("*.json"))))]
+        for path in (recordings / segment.parent.name / segment.name, recordings / segment.parent.name /
+                     f"{segment.name}.csv"):
+            rec = read_recording(path, crs="EPSG:32632")
+            assert len(rec.gps) == len(frames)
+            np.testing.assert_allclose(rec.gps.t, [f["timestamp"] for f in frames], atol=1e-3)
+            np.testing.assert_allclose(rec.gps.values[:, :2], [f["gps_latlon"] for f in frames], atol=1e-12)

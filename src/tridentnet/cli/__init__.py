@@ -38,6 +38,8 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str, str]] = {
     ("dataset", "fixture"): ("data", "cmd_dataset_fixture",
                              "write the small synthetic junction dataset (tests, demo)"),
     ("show",): ("data", "cmd_show", "draw a sample (and a checkpoint's predicted modes) as a PNG"),
+    ("drive", "info"): ("data", "cmd_drive_info",
+                        "what a recorded drive holds: a ROS 1/2 bag, a CSV or a GPX track, stream by stream"),
     ("train",): ("learn", "cmd_train", "train TridentNetV2 or the TridentNet baseline"),
     ("evaluate",): ("learn", "cmd_evaluate", "the paper's metrics for a checkpoint (or several) on a dataset split"),
     ("aggregate",): ("learn", "cmd_aggregate", "mean and spread over runs (seeds) of evaluation reports"),

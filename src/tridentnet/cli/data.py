@@ -172,7 +172,8 @@ def cmd_route(*, start: str, to: str, map: str = "helsinki", json: bool = False)
 def cmd_generate(*, out: str, map: str = "helsinki", preset: Preset = "nominal",
                  samples: SampleCount | None = None, seed: Seed = 0,
                  sample_every: SampleEvery = 1, train_samples: SampleCount | None = None,
-                 warps: Warps = 0, workers: Workers = 0, force: bool = False) -> None:
+                 warps: Warps = 0, workers: Workers = 0, recordings: str | None = None,
+                 force: bool = False) -> None:
     """
     Args:
         out: the dataset folder to write
@@ -185,6 +186,9 @@ def cmd_generate(*, out: str, map: str = "helsinki", preset: Preset = "nominal",
         warps: spread the training drives over the map and this many stretched copies of it (new junction angles
             from the same streets); test drives stay on the map as it is
         workers: processes (0: all cores)
+        recordings: also write every drive on the map as it is as its car would have recorded it, into this
+            new folder: <split>/<segment>/ a ROS 2 bag (MCAP: NavSatFix, Imu, Odometry in the map's UTM zone)
+            and <split>/<segment>.csv
         force: replace a dataset tridentnet wrote there before
     """
     from tridentnet.generate.generator import generate, preset_config
@@ -195,13 +199,16 @@ def cmd_generate(*, out: str, map: str = "helsinki", preset: Preset = "nominal",
         raise TridentError(f"{shown(target)}: is a file; choose a folder")
     config = preset_config(preset, samples, seed, sample_every, warps, train_samples)
     map_path = resolve_map(map)
+    record = Path(recordings) if recordings else None
+    if record is not None and record.exists() and not (record.is_dir() and is_empty_folder(record)):
+        raise TridentError(f"--recordings {shown(record)}: exists and is not an empty folder; choose a new one")
     with folder_lock(target, "generate"):  # a second generate into the same folder stops here, naming the first
         if (target / INCOMPLETE_MARK).is_file():  # our own killed run: start it again (same command, same bytes)
             print(f"{shown(target)}: an unfinished generation (killed?); starting it again", file=sys.stderr)
             clear_folder(target)
         replace_dataset(target, force)
         new_folder(target)
-        meta = generate(map_path, target, config, workers=workers)
+        meta = generate(map_path, target, config, workers=workers, recordings=record)
     counts = ", ".join(f"{split} {c['samples']} samples in {c['drives']} drives" for split, c in meta["counts"].items())
     print(f"wrote {out}: {counts}")
 
@@ -233,6 +240,52 @@ def cmd_dataset_info(*, dir: str, json: bool = False) -> None:
 
     info = dataset_info(Path(dir))
     print(_json(info, indent=2) if json else format_info(info))
+
+
+def pairs(text: str | None, what: str) -> dict[str, str]:
+    """``a=x,b=y`` as a dict; an error names the option."""
+    out: dict[str, str] = {}
+    for item in (text or "").split(","):
+        if not item.strip():
+            continue
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip() or not value.strip():
+            raise TridentError(f"{what}: expected NAME=VALUE[,NAME=VALUE...], got {item.strip()!r}")
+        out[key.strip()] = value.strip()
+    return out
+
+
+@command(positional=("recording",))
+def cmd_drive_info(*, recording: str, topics: str | None = None, columns: str | None = None,
+                   crs: str | None = None, json: bool = False) -> None:
+    """
+    Args:
+        recording: a ROS 1 .bag, a ROS 2 bag (folder, .db3 or .mcap), a .csv or a .gpx
+        topics: which topic is which (bags): gps=/fix,imu=/imu/data,pose=/odom (default: found by message type)
+        columns: CSV header names for ours: time=t,lat=latitude,... (docs: tridentnet.recordings.tables)
+        crs: the localisation poses' CRS, e.g. EPSG:32635 (UTM 35N)
+        json: print JSON
+    """
+    from tridentnet.recordings import read_recording
+
+    rec = read_recording(Path(recording), topics=pairs(topics, "--topics"), columns=pairs(columns, "--columns"),
+                         crs=crs)
+    info = rec.summary()
+    if json:
+        print(_json(info, indent=2))
+        return
+    print(f"{recording}: {info['duration_s']:.1f} s")
+    for name in ("gps", "pose", "imu", "speed"):
+        s = info[name]
+        where = f" from {s['source']}" if s["source"] else ""
+        print(f"  {name:5s} {s['messages']:7d} messages, {s['rate_hz']:6.2f} Hz{where}")
+    if "extent" in info["gps"]:
+        lat0, lon0, lat1, lon1 = info["gps"]["extent"]
+        print(f"  GPS extent: {lat0:.6f},{lon0:.6f} .. {lat1:.6f},{lon1:.6f}")
+    if info["crs"]:
+        print(f"  poses in {info['crs']}")
+    for why, n in info["dropped"].items():
+        print(f"  dropped: {n} ({why})")
 
 
 def cmd_dataset_fixture(*, out: str, train_segments: Segments = 9, test_segments: Segments = 6,

@@ -132,9 +132,9 @@ class RegionSplit:
 _STATE: dict[str, Any] = {}
 
 
-def _init_worker(parent: int, map_path: str, config: GeneratorConfig) -> None:
+def _init_worker(parent: int, map_path: str, config: GeneratorConfig, recordings: bool = False) -> None:
     pool_worker_init(parent)  # Ctrl-C is the parent's to handle (it removes the output); die with the parent
-    _STATE.update(base=read_map(map_path), config=config, variants={})
+    _STATE.update(base=read_map(map_path), config=config, variants={}, recordings=recordings)
 
 
 def variant_matrix(config: GeneratorConfig, variant: int) -> np.ndarray | None:
@@ -212,7 +212,40 @@ def _generate_drive(task: tuple[str, int, str, RegionSplit]) -> tuple[int, int]:
     is_sample &= tightest_radius_ahead(drive, config.sample.horizon_m + 3.0) >= config.drive.min_turn_radius - 1e-6
     write_drive(Path(tmp), state["map"], state["world"], route, drive, is_sample, state["roads"],
                 state["raster_origin"], config.sample, labels, map_warp=state["matrix"])
+    if _STATE.get("recordings") and state["matrix"] is None:  # a warped map has no real place to record in
+        _write_recording(Path(tmp + RECORDING_SUFFIX), drive, state["map"], Path(tmp).name)
     return k, len(_loader_samples(Path(tmp)))
+
+
+RECORDING_SUFFIX = ".recording"
+
+
+def _write_recording(folder: Path, drive: Any, road_map: RoadMap, name: str) -> None:
+    """The drive as its car would have logged it (``tridentnet.recordings``): a ROS 2 bag (MCAP) and a CSV."""
+    from tridentnet.recordings import from_drive
+    from tridentnet.recordings.ros import write_bag
+    from tridentnet.recordings.tables import write_csv
+
+    folder.mkdir(parents=True)
+    recording = from_drive(drive, road_map.frame, name)
+    write_bag(folder / "bag", recording)
+    write_csv(folder / "drive.csv", recording)
+
+
+def _keep_recording(tmp: Path, recordings: Path | None, split: str, segment: str) -> None:
+    """Move a kept drive's recording to ``recordings/<split>/<segment>`` (the bag folder) and ``<segment>.csv``."""
+    staged = Path(str(tmp) + RECORDING_SUFFIX)
+    if recordings is None or not staged.is_dir():
+        return
+    target = recordings / split
+    target.mkdir(parents=True, exist_ok=True)
+    bag = target / segment
+    (staged / "bag").rename(bag)
+    (bag / "bag.mcap").rename(bag / f"{segment}.mcap")
+    meta = bag / "metadata.yaml"
+    meta.write_text(meta.read_text().replace("bag.mcap", f"{segment}.mcap"))
+    (staged / "drive.csv").rename(target / f"{segment}.csv")
+    shutil.rmtree(staged, ignore_errors=True)
 
 
 def _loader_samples(segment: Path) -> list[int]:
@@ -230,8 +263,11 @@ def _trim(segment: Path, keep: int) -> None:
         path.write_text(json.dumps(graph))
 
 
-def generate(map_path: str | Path, out: str | Path, config: GeneratorConfig, *, workers: int = 0) -> dict[str, Any]:
-    """Write the dataset; returns its summary (also in meta.json)."""
+def generate(map_path: str | Path, out: str | Path, config: GeneratorConfig, *, workers: int = 0,
+             recordings: Path | None = None) -> dict[str, Any]:
+    """Write the dataset; returns its summary (also in meta.json). ``recordings``: also write each drive on the
+    map as it is (not the warped copies) as a recording there: ``<split>/<segment>/`` a ROS 2 bag (MCAP) and
+    ``<split>/<segment>.csv`` (tridentnet.recordings); the dataset's own files are the same either way."""
     map_path, out = Path(map_path), Path(out)
     if out.exists() and not is_empty_folder(out):
         raise TridentError(f"{out}: exists and is not empty; choose a new folder")
@@ -249,13 +285,15 @@ def generate(map_path: str | Path, out: str | Path, config: GeneratorConfig, *, 
     ctrl_c = CtrlC().install()
     try:
         with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
-                                 initargs=(os.getpid(), str(map_path), config)) as pool:
+                                 initargs=(os.getpid(), str(map_path), config, recordings is not None)) as pool:
             for split in SPLITS:
                 counts[split] = _generate_split(pool, split, config.samples[split], out, staging, split_rule,
-                                                workers, ctrl_c)
+                                                workers, ctrl_c, recordings)
             ctrl_c.check()
     except BaseException:
         shutil.rmtree(out, ignore_errors=True)  # nothing half-written that looks complete
+        if recordings is not None:
+            shutil.rmtree(recordings, ignore_errors=True)
         raise
     finally:
         ctrl_c.restore()
@@ -275,13 +313,18 @@ def generate(map_path: str | Path, out: str | Path, config: GeneratorConfig, *, 
         "geometry": asdict(dataset_geometry(config)),
     }
     (out / "NOTICE.md").write_text(f"# Licence\n\n{ODBL_NOTICE}\n")
+    if recordings is not None:
+        recordings.mkdir(parents=True, exist_ok=True)
+        (recordings / "NOTICE.md").write_text(f"# Licence\n\n{ODBL_NOTICE}\n\nThe drives of {out.name}, recorded "
+                                              f"on {Path(map_path).name} (sha256 {road_map.sha256}).\n")
     (out / "meta.json").write_text(json.dumps(meta, indent=2))
     (out / INCOMPLETE_MARK).unlink()
     return meta
 
 
 def _generate_split(pool: ProcessPoolExecutor, split: str, wanted: int, out: Path, staging: Path,
-                    split_rule: RegionSplit, workers: int, ctrl_c: CtrlC) -> dict[str, int]:
+                    split_rule: RegionSplit, workers: int, ctrl_c: CtrlC,
+                    recordings: Path | None = None) -> dict[str, int]:
     have, drives, k, empty = 0, 0, 0, 0
     with tqdm(total=wanted, desc=f"generate {split}", unit="sample", disable=None) as bar:
         while have < wanted:
@@ -292,11 +335,13 @@ def _generate_split(pool: ProcessPoolExecutor, split: str, wanted: int, out: Pat
                 tmp = staging / f"{split}-{kk:05d}"
                 if have >= wanted or n == 0:
                     shutil.rmtree(tmp, ignore_errors=True)
+                    shutil.rmtree(str(tmp) + RECORDING_SUFFIX, ignore_errors=True)
                     empty += n == 0
                     continue
                 target = out / split / f"{drives:04d}"
                 target.parent.mkdir(parents=True, exist_ok=True)
                 tmp.rename(target)
+                _keep_recording(tmp, recordings, split, target.name)
                 if have + n > wanted:
                     _trim(target, wanted - have)
                     n = wanted - have

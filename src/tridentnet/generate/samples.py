@@ -18,7 +18,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from tridentnet.drive.simulator import Drive
+from tridentnet.drive.simulator import CLOCK_START, Drive
 from tridentnet.frames import crop_affine, map_to_ego, map_to_raster, quaternion_from_yaw
 from tridentnet.geometry import GEOMETRY
 from tridentnet.osm.ingest import FEATURE_CROSSING, FEATURE_SIGNAL, FEATURE_STOP, RoadMap
@@ -208,7 +208,7 @@ def _frame_record(road_map: RoadMap, drive: Drive, i: int, is_sample: bool, labe
     return {
         "pose": [float(loc[0]), float(loc[1]), 0.0, *map(float, quaternion_from_yaw(float(loc[2])))],
         "speed": round(float(drive.speed[i]), 4),
-        "timestamp": round(1.7e9 + float(drive.time[i]), 3),
+        "timestamp": round(CLOCK_START + float(drive.time[i]), 3),
         "is_sample": is_sample,
         "true_pose": [float(drive.position[i, 0]), float(drive.position[i, 1]), float(drive.heading[i])],
         "gps_latlon": [float(lat), float(lon)],

@@ -18,6 +18,7 @@ On a GPU ``auto`` is eager float32.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
 import os
 import statistics
@@ -58,6 +59,8 @@ def candidates(precision: str = "auto", backend: str = "auto") -> list[tuple[str
     """The (precision, backend) paths ``auto`` times on this CPU, eager float32 first, narrowed to what the
     caller fixed."""
     paths = [("fp32", "eager"), ("fp32", "jit"), ("fp32", "onnx"), ("int8", "onnx"), ("int8", "jit")]
+    if importlib.util.find_spec("onnxruntime") is None:  # a dependency, but an install may lack it
+        paths = [(p, b) for p, b in paths if b != "onnx"]
     if cpu_has_bf16():
         paths.append(("bf16", "jit"))
     if precision != "auto" or backend != "auto":
@@ -68,9 +71,11 @@ def candidates(precision: str = "auto", backend: str = "auto") -> list[tuple[str
 
 
 def _key(net: TrajectoryGenerator, precision: str, backend: str) -> str:
-    import onnxruntime
-
-    identity = {"cpu": cpu_identity(), "torch": torch.__version__, "onnxruntime": onnxruntime.__version__,
+    try:
+        from onnxruntime import __version__ as ort_version
+    except ImportError:
+        ort_version = "none"
+    identity = {"cpu": cpu_identity(), "torch": torch.__version__, "onnxruntime": ort_version,
                 "threads": torch.get_num_threads(), "config": asdict(net.config), "asked": [precision, backend]}
     return hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:24]
 
