@@ -126,3 +126,30 @@ def test_a_nan_fix_in_a_bag_is_refused(drive, tmp_path: Path) -> None:  # type: 
     write_bag(tmp_path / "nan", rec)
     with pytest.raises(TridentError, match=r"gps \(/gps/fix\): message 5 at .* is not finite"):
         read_recording(tmp_path / "nan")
+
+
+def test_map_matching_follows_the_route_driven(drive) -> None:  # type: ignore[no-untyped-def]
+    """On a simulated drive (GPS noise 1 m, correlated) nearly every fix lands on the route's own directed
+    edges: the right roads, in the direction driven."""
+    from tridentnet.recordings.matching import Matcher
+
+    road_map, d = drive
+    ids = sorted(road_map.xy)
+    route = Planner(road_map).route(ids[0], ids[-1])
+    route_edges = set(zip(route.nodes[:-1], route.nodes[1:], strict=True))
+    match = Matcher(road_map).match(d.gps)
+    on_route = np.mean([e in route_edges for e in match.edges])
+    assert on_route > 0.97 and len(match.chains) == 1 and not match.dropped
+
+
+def test_map_matching_drops_what_no_road_explains(drive) -> None:  # type: ignore[no-untyped-def]
+    """A fix 2.8 km off every road is dropped and counted, not forced onto a street; the chain goes on."""
+    from tridentnet.recordings.matching import Matcher
+
+    road_map, d = drive
+    fixes = d.gps[:60].copy()
+    fixes[30] += np.array([2000.0, 2000.0])
+    match = Matcher(road_map).match(fixes)
+    assert match.edges[30] is None and match.dropped == {"no road within the radius": 1}
+    assert match.matched.sum() == 59 and np.isnan(match.offsets[30])
+    assert match.chains == [(0, 30), (31, 60)]
