@@ -3,11 +3,11 @@
     .venv/bin/python benchmarks/map_matching.py [--drives 20] [--seed 0]
 
 Each drive is simulated with the dataset generator's simulator at GPS noise 1, 3 and 5 m (its correlated noise
-model, DriveConfig.gps_sigma), matched with the default MatchConfig, and scored frame by frame against the
-route it drove: the share matched onto the route at most 5 m (along the road) from where the car was, the
-share on the route at all (right road and direction), the share on exactly the OSM edge the simulator's own bookkeeping names (strict:
-OSM nodes lie 1-2 m apart in bends and the simulated car cuts corners, so near a node the neighbouring edge is as
-right), and the share dropped as unmatched."""
+model, DriveConfig.gps_sigma), matched with the default MatchConfig, and scored frame by frame against the route
+it drove: the share matched onto the route at most 5 m (along the road) from where the car was, the share on the
+route at all (right road and direction), the share on exactly the OSM edge the simulator's own bookkeeping names
+(strict: OSM nodes lie 1-2 m apart in bends and the simulated car cuts corners, so near a node the neighbouring
+edge is as right), and the share dropped as unmatched."""
 
 from __future__ import annotations
 
