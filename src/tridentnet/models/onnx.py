@@ -105,11 +105,17 @@ def onnx_program(net: TrajectoryGenerator, encoded: bool = False) -> Any:
         names, outputs = ["encoder_input", *INPUTS], [*OUTPUTS, "chosen"]
     else:
         inputs, names, outputs = (semantic, plan), list(INPUTS), list(OUTPUTS)
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        program = torch.onnx.export(module, inputs, None, input_names=names, output_names=outputs,
-                                    dynamic_shapes={name: {0: batch} for name in names},
-                                    opset_version=OPSET, dynamo=True, verbose=False, optimize=True)
+    log = logging.getLogger("torch.onnx")  # its notes about torchvision's operators, which we do not use
+    level = log.level
+    log.setLevel(logging.ERROR)
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            program = torch.onnx.export(module, inputs, None, input_names=names, output_names=outputs,
+                                        dynamic_shapes={name: {0: batch} for name in names},
+                                        opset_version=OPSET, dynamo=True, verbose=False, optimize=True)
+    finally:
+        log.setLevel(level)
     assert program is not None  # the dynamo exporter returns the program it built
     return program
 
