@@ -117,11 +117,11 @@ def test_onnx_paths_match_the_eager_model_on_map_crops(net0, precision: str) -> 
     assert (got.probabilities - want.probabilities).abs().max().item() <= prob
     assert torch.equal(got.chosen, want.chosen)
     assert torch.equal(got.trajectory, got.means[torch.arange(len(semantic)), got.chosen])
-    if precision == "int8":  # the encoders' 7 large layers run in int8: quantise/dequantise pairs in the graph
+    if precision == "int8":  # the semantic encoder's 5 large layers run in int8: quantise/dequantise pairs
         import onnx
 
         ops = [n.op_type for n in onnx.load(str(fast._onnx.path)).graph.node]
-        assert ops.count("QuantizeLinear") >= 7 and "Conv" in ops
+        assert ops.count("QuantizeLinear") >= 5 and "Conv" in ops
 
 
 def test_onnx_backend_refuses_bf16(net0) -> None:  # type: ignore[no-untyped-def]

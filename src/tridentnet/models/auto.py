@@ -38,7 +38,7 @@ from tridentnet.models.networks import Generation, TrajectoryGenerator
 CACHE_FILE = "fastpath.json"
 CHECK_SAMPLES = 16
 CHECK_SEED = 1  # the calibration crops are seed 0: the check reads other ones
-ROUNDS, CALLS, WARM = 7, 12, 3  # 84 timed batch-1 calls a candidate, after 3 untimed in each round
+ROUNDS, CALLS, WARM = 8, 12, 3  # 96 timed batch-1 calls a candidate, after 3 untimed in each round
 
 
 @dataclass
@@ -125,8 +125,9 @@ def _time_batch1(paths: dict[str, Any], inputs: tuple[torch.Tensor, torch.Tensor
         for _ in range(3):
             fn(semantic, plan)
     samples: dict[str, list[float]] = {name: [] for name in paths}
-    for _ in range(ROUNDS):
-        for name, fn in paths.items():
+    order = list(paths.items())
+    for r in range(ROUNDS):  # every other round in reverse order: no path always follows the same one
+        for name, fn in order if r % 2 == 0 else order[::-1]:
             for _ in range(WARM):  # untimed: the previous path's threads may still spin (runtime.bench.compare)
                 fn(semantic, plan)
             for _ in range(CALLS):

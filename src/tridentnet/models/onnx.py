@@ -7,7 +7,7 @@ Runtime's graph optimisations fuse its layers (convolutions with their activatio
 layout).
 
 ``int8`` is ONNX Runtime's static quantisation (``onnxruntime.quantization.quantize_static``, QDQ format) of
-the encoders' large layers only -- the four convolutions, the 7,744 x 1,024 layer and the plan MLP -- with
+the semantic encoder's large layers only -- the four convolutions and the 7,744 x 1,024 layer -- with
 per-channel weights at 7 bits (``reduce_range``: AVX2's ``vpmaddubsw`` adds pairs of u8 x s8 products in 16
 bits and saturates with full 8-bit weights) and activation ranges calibrated on class-id crops and plans
 (``tridentnet.models.calibration``: crops of the embedded Helsinki map, or a dataset's own). The CVAE stays
@@ -40,11 +40,13 @@ from tridentnet.models.networks import Generation, SemanticEncoder, TrajectoryGe
 INPUTS = ("semantic", "plan")
 OUTPUTS = ("modes", "covariances", "probabilities", "trajectory")
 OPSET = 18
-GRAPH = "encoded-1"  # what the cached graph computes: bump it when EncodedGenerator or the quantiser changes
+GRAPH = "encoded-2"  # what the cached graph computes: bump it when EncodedGenerator or the quantiser changes
 ONNX_PRECISIONS = ("fp32", "int8")
 CALIBRATION_SAMPLES = 64
-# the layers int8 quantises, by their module path in the exported graph's node names
-QUANTISED_SCOPES = ("net.semantic_encoder", "net.plan_encoder.mlp")
+# the layers int8 quantises, by the module path the exporter records: the semantic encoder's four convolutions and
+# its 7,744 x 1,024 layer. The plan MLP stays float32: on the README main job's trained model, quantising it too
+# moved the worst waypoint of any mode by 0.271 m (over auto's 0.25 m check), without it 0.193 m.
+QUANTISED_SCOPES = ("net.semantic_encoder",)
 
 
 class ExportedGenerator(nn.Module):
@@ -144,8 +146,8 @@ def quantise(source: Path, out: Path, calibration: tuple[torch.Tensor, torch.Ten
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
 
     nodes = _quantised_nodes(onnx.load(str(source)))
-    if len(nodes) < 7:  # 4 convolutions, the 7,744 x 1,024 layer, the plan MLP's two
-        raise TridentError(f"int8: found {len(nodes)} of the encoders' 7 large layers in the exported graph")
+    if len(nodes) < 5:  # 4 convolutions and the 7,744 x 1,024 layer
+        raise TridentError(f"int8: found {len(nodes)} of the semantic encoder's 5 large layers in the exported graph")
     semantic, plan = calibration
 
     class Reader(CalibrationDataReader):
