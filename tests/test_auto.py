@@ -17,6 +17,13 @@ from tridentnet.runtime.bench import example_batch
 FEW = [("fp32", "eager"), ("fp32", "jit"), ("int8", "jit")]  # cheap to build: no ONNX export here
 
 
+@pytest.fixture(autouse=True)
+def short_timing(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Fewer timed calls than a real choice makes (suite time): what is tested is which path wins, not speed."""
+    monkeypatch.setattr(auto, "ROUNDS", 2)
+    monkeypatch.setattr(auto, "CALLS", 4)
+
+
 @pytest.fixture(scope="module")
 def net():  # type: ignore[no-untyped-def]
     torch.manual_seed(3)
