@@ -6,21 +6,14 @@
 
 from __future__ import annotations
 
-import statistics
-import time
-
 import torch
+
+from tridentnet.runtime.bench import compare
 
 
 def median_seconds(fn, repeats: int = 10) -> float:  # type: ignore[no-untyped-def]
-    for _ in range(3):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    """The bench's own timing (warm-up, then the median of repeated calls)."""
+    return compare({"fn": fn}, warmup=3, rounds=1, repeats=repeats, settle=0)["fn"]["median_s"]
 
 
 def main() -> None:
