@@ -165,3 +165,12 @@ def test_evaluate_through_a_fast_path(fixture_dataset: Path, shared_cache: Path,
     name = next(iter(full["results"]))
     assert reduced["results"][name]["ade_full"] == pytest.approx(full["results"][name]["ade_full"], abs=0.1)
     assert reduced["results"]["follow the plan"] == full["results"]["follow the plan"]
+
+
+def test_the_numpy_lookup_equals_the_torch_one(net) -> None:  # type: ignore[no-untyped-def]
+    """SemanticEncoder.preprocess_numpy (the onnx backend's) gives preprocess's numbers exactly, every class."""
+    g = torch.Generator().manual_seed(5)
+    semantic = torch.randint(0, 6, (3, 400, 400), generator=g, dtype=torch.uint8)
+    want = net.semantic_encoder.preprocess(semantic).contiguous().numpy()
+    got = net.semantic_encoder.preprocess_numpy(semantic.numpy())
+    assert got.flags.c_contiguous and np.array_equal(got, want)
