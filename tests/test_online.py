@@ -75,7 +75,7 @@ def test_online_replans_off_route_and_runs_on_a_semantic_raster(drives: tuple[Pa
     step = online.step(np.array([*start_xy, 0.0]), start_xy, 0.0, 0.0)
     assert not step.replanned and step.prediction.modes.shape == (12, 10, 2)
     np.testing.assert_array_equal(step.sample.semantic, world.crop(start_xy, 0.0, 400))
-    far = next(road_map.xy[n] for n in ids if min(np.linalg.norm(online.nodes - road_map.xy[n], axis=1)) > 60)
+    far = next(road_map.xy[n] for n in ids if min(np.linalg.norm(online.plan.nodes - road_map.xy[n], axis=1)) > 60)
     step = online.step(np.array([*far, 0.0]), far, 0.0, 0.1)  # the car left the route: a new one from here
     assert step.replanned and online.route.nodes[-1] == ids[-1]
     assert np.linalg.norm(online.route.xy[0] - far) < 1.0
@@ -120,7 +120,7 @@ def test_online_generator_from_files(drives: tuple[Path, Path], model_file: Path
     assert main(["map", "semantic", str(town), "--data", str(data), "--out", str(tmp_path / "world.tif")]) == 0
     ids = sorted(read_map(town).xy)
     online = OnlineGenerator.from_files(model_file, town, tmp_path / "world.tif", start=ids[0], destination=ids[-1])
-    xy = online.nodes[0]
+    xy = online.plan.nodes[0]
     step = online.step(np.array([*xy, 0.0]), xy, 0.0, 0.0)
     assert step.prediction.modes.shape == (12, 10, 2) and step.trajectory_map.shape == (10, 2)
     world, _ = dataset_world(DatasetMeta.load(data), read_map(town))

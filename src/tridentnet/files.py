@@ -251,9 +251,13 @@ def die_with_parent(parent: int) -> None:
 
 def pool_worker_init(parent: int) -> None:
     """Initializer of every process pool of ours (``initargs=(os.getpid(),)``): Ctrl-C is the parent's to
-    handle, and the worker ends with its parent."""
+    handle, the worker ends with its parent, and its BLAS runs on one thread (the pool is the parallelism: a
+    worker's small matrix products on threads of their own oversubscribe the cores, 3x slower on two)."""
+    from threadpoolctl import threadpool_limits
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     die_with_parent(parent)
+    threadpool_limits(1)
 
 
 def pid_alive(pid: int) -> bool:

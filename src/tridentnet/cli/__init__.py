@@ -35,6 +35,8 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str, str]] = {
     ("generate",): ("data", "cmd_generate", "a NominalScenes-like dataset from an OSM map"),
     ("town",): ("data", "cmd_town", "write a generated town as OSM XML (stop signs, signals, crossings)"),
     ("dataset", "info"): ("data", "cmd_dataset_info", "splits, segments, samples and skipped samples of a dataset"),
+    ("dataset", "from-drives"): ("data", "cmd_dataset_from_drives",
+                                 "a dataset from recorded drives (bags, CSV, GPX), an OSM map and a semantic map"),
     ("dataset", "fixture"): ("data", "cmd_dataset_fixture",
                              "write the small synthetic junction dataset (tests, demo)"),
     ("show",): ("data", "cmd_show", "draw a sample (and a checkpoint's predicted modes) as a PNG"),

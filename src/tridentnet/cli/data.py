@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from tridentnet.cli import command
 from tridentnet.cli.types import (
@@ -15,6 +15,7 @@ from tridentnet.cli.types import (
     SampleEvery,
     Seed,
     Segments,
+    Share,
     TownBlocks,
     Warps,
     Workers,
@@ -286,6 +287,51 @@ def cmd_drive_info(*, recording: str, topics: str | None = None, columns: str | 
         print(f"  poses in {info['crs']}")
     for why, n in info["dropped"].items():
         print(f"  dropped: {n} ({why})")
+
+
+@command(aliases={"--osm": "--map"})
+def cmd_dataset_from_drives(*, map: str, semantic: str, drives: list[str], out: str,
+                            split: Literal["drive", "region", "train", "test"] = "drive",
+                            test_share: Share = 0.2, kind: Literal["bag", "csv", "gpx"] | None = None,
+                            topics: str | None = None, columns: str | None = None, crs: str | None = None,
+                            sample_every: SampleEvery = 1, force: bool = False) -> None:
+    """
+    Args:
+        map: the OSM file the drives ran on (.osm, .osm.bz2, .osm.pbf), or 'helsinki' (embedded)
+        semantic: the semantic map: a GeoTIFF in any CRS, or a class-colour PNG with its world file
+        drives: recordings (.bag, ROS 2 bag folders, .db3, .mcap, .csv, .gpx) or folders holding them
+        out: the dataset folder to write
+        split: drive: whole drives (a train/ or test/ folder a recording sits in, else the last --test-share of
+            them by name); region: by place, as generate splits (a buffer between); train, test: all in one
+        test_share: the share of drives (or of the map's road nodes, by region) in the test split
+        kind: keep one kind of recording where a folder holds a drive twice (a bag and its CSV)
+        topics: which topic is which (bags): gps=/fix,imu=/imu/data,pose=/odom (default: found by message type)
+        columns: CSV header names for ours: time=t,lat=latitude,... (docs: tridentnet.recordings.tables)
+        crs: the localisation poses' CRS, e.g. EPSG:32635 (UTM 35N)
+        sample_every: every n-th 10 Hz frame is a sample; the rest only carry poses
+        force: replace a dataset tridentnet wrote there before
+    """
+    from tridentnet.generate.recorded import RecordedConfig, from_drives
+    from tridentnet.maps import resolve_map
+
+    target = Path(out)
+    if target.exists() and not target.is_dir():
+        raise TridentError(f"{shown(target)}: is a file; choose a folder")
+    config = RecordedConfig(split=split, test_share=test_share, sample_every=sample_every)
+    with folder_lock(target, "dataset from-drives"):
+        if (target / INCOMPLETE_MARK).is_file():  # our own killed run: start it again
+            print(f"{shown(target)}: an unfinished dataset (killed?); starting it again", file=sys.stderr)
+            clear_folder(target)
+        replace_dataset(target, force)
+        new_folder(target)
+        meta = from_drives(resolve_map(map), semantic, drives, target, config, topics=pairs(topics, "--topics"),
+                           columns=pairs(columns, "--columns"), crs=crs, kind=kind)
+    counts = ", ".join(f"{s} {c['samples']} samples in {c['segments']} segments of {c['drives']} drives"
+                       for s, c in meta["counts"].items())
+    skipped = meta["recorded"]["skipped"]
+    print(f"wrote {out}: {counts}")
+    for why, n in skipped.items():
+        print(f"  skipped {n} frames: {why}")
 
 
 def cmd_dataset_fixture(*, out: str, train_segments: Segments = 9, test_segments: Segments = 6,

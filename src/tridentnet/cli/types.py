@@ -45,6 +45,7 @@ if TYPE_CHECKING:  # to the type checker they are the numbers they hold
     Window: TypeAlias = int
     Seeds: TypeAlias = int
     NonNegative: TypeAlias = float
+    Share: TypeAlias = float
 else:
     Seed = whole(0, MAX_SEED)
     Workers = whole(0, 256)

@@ -45,6 +45,8 @@ def dataset_info(root: Path, config: LoaderConfig | None = None) -> dict[str, An
         "provenance": meta.provenance,
         "conventions": asdict(meta.conventions),
         "splits": {},
+        # a dataset from recorded drives (dataset from-drives): the frames it could not use, by reason
+        "frames_skipped": meta.provenance.get("recorded", {}).get("skipped", {}),
     }
     for name, segments in splits.items():
         scan = scan_segments(segments, meta.conventions, config)
@@ -85,4 +87,9 @@ def format_info(info: dict[str, Any]) -> str:
                 total = sum(s[key].values())
                 mix = ", ".join(f"{k} {v} ({100 * v / total:.1f} %)" for k, v in s[key].items())
                 lines.append(f"           {key}: {mix}")
+    recorded = info.get("provenance", {}).get("recorded")
+    if recorded:
+        lines.append(f"  from {len(recorded.get('drives', []))} recorded drives; frames skipped while building it:"
+                     + ("" if info["frames_skipped"] else " none"))
+        lines += [f"    {n:>7} {why}" for why, n in info["frames_skipped"].items()]
     return "\n".join(lines)

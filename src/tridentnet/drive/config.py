@@ -28,6 +28,7 @@ class DriveConfig:
     imu_drift_deg_per_sqrt_s: float = 0.25  # random-walk heading drift of the integrated IMU
     imu_bias_deg: float = 1.0  # initial heading error of the integration (std)
     localisation_sigma: float = 0.02  # metres: localisation in the semantic map
+    localisation_yaw_sigma_deg: float = 0.1  # its heading's error
     uturn_probability: float = 0.1  # a drive turns at a dead end on its way
     # metres: no driven path bends tighter (a passenger car's turning circle is ~10-11 m across). A U-turn at
     # a dead end swings out to this radius inside the turning circle (WorldConfig.turning_circle_radius).

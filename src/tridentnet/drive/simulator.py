@@ -201,6 +201,6 @@ def simulate(road_map: RoadMap, world: World, route: Route, config: DriveConfig,
     drift = np.cumsum(rng.normal(0.0, np.radians(config.imu_drift_deg_per_sqrt_s) * np.sqrt(dt), n))
     imu = heading + np.radians(rng.normal(0.0, config.imu_bias_deg)) + drift
     loc = np.concatenate([position + rng.normal(0.0, config.localisation_sigma, (n, 2)),
-                          (heading + rng.normal(0.0, np.radians(0.1), n))[:, None]], -1)
+                          (heading + rng.normal(0.0, np.radians(config.localisation_yaw_sigma_deg), n))[:, None]], -1)
     return Drive(times, position, heading, speed, position + gps_err, imu, loc, path, frame_s,
                  np.maximum.accumulate(s_nodes))

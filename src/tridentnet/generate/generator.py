@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import shutil
 from concurrent.futures import ProcessPoolExecutor
@@ -29,7 +28,7 @@ from tridentnet.drive.simulator import simulate, tightest_radius_ahead
 from tridentnet.errors import TridentError
 from tridentnet.files import is_empty_folder, pool_worker_init
 from tridentnet.generate.presets import PRESETS, Preset  # noqa: F401  (re-exported)
-from tridentnet.generate.samples import SampleConfig, drive_labels, road_raster, write_drive
+from tridentnet.generate.samples import SampleConfig, drive_labels, raster_grid, road_raster, write_drive
 from tridentnet.geometry import Geometry
 from tridentnet.interrupts import CtrlC
 from tridentnet.maps import ODBL_NOTICE
@@ -150,11 +149,7 @@ def _variant(variant: int) -> dict[str, Any]:
         config: GeneratorConfig = _STATE["config"]
         matrix = variant_matrix(config, variant)
         road_map = _STATE["base"] if matrix is None else warp_map(_STATE["base"], matrix)
-        lo, hi = road_map.bounds()
-        margin = config.world.margin
-        origin = np.array([lo[0] - margin, hi[1] + margin])
-        r = config.sample.raster_resolution
-        shape = (int(math.ceil((hi[1] - lo[1] + 2 * margin) / r)), int(math.ceil((hi[0] - lo[0] + 2 * margin) / r)))
+        origin, shape = raster_grid(road_map, config.world.margin, config.sample.raster_resolution)
         _STATE["variants"][variant] = dict(
             map=road_map, world=build_world(road_map, config.world), planner=Planner(road_map), matrix=matrix,
             raster_origin=origin, roads=road_raster(road_map, origin, shape, config.sample))

@@ -13,7 +13,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -27,8 +27,17 @@ from tridentnet.semantic import save_indexed_png
 from tridentnet.world.render import World
 
 MATCH_WINDOW_M = 15.0  # the closest plan node is searched this far along the route from the ego
+TRACK_WINDOW_M = 30.0  # a GPS fix is projected onto the route this far along it from the last one
+AGAINST_M = 20.0  # metres a route segment pointing against the car's heading counts farther when tracking
 ROUTE_FILE = "route.json"  # <segment>/route.json: the drive's route, OSM node ids
 RASTER_COLOURS = np.array([(0, 0, 0), (255, 255, 255), (0, 255, 0)], np.uint8)  # none, road, route (RGB)
+
+
+class SemanticSource(Protocol):
+    """Anything that gives the class-id crop around a pose: a generated ``World``, a ``SemanticRaster``."""
+
+    def crop(self, position: np.ndarray, yaw: float, size: int = GEOMETRY.crop_size,
+             resolution: float | None = None) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -61,6 +70,70 @@ def plan_nodes(road_map: RoadMap, route: Route, spacing: float) -> tuple[np.ndar
                 pts.append(xy[k] + (xy[k + 1] - xy[k]) * j / n)
                 feats.append(set())
     return np.array(pts), feats, index
+
+
+@dataclass(frozen=True)
+class RoutePlan:
+    """A route's plan nodes, as every frame's plan graph is cut from them: positions (N, 2) in the map frame,
+    their features, the index of each OSM route node among them, and their arc positions (N,) along the drive
+    (any units the ego's own arc position uses: the simulated path's metres, or the route polyline's)."""
+
+    nodes: np.ndarray
+    feats: list[set[str]]
+    index: list[int]
+    s: np.ndarray
+
+    @classmethod
+    def along(cls, road_map: RoadMap, route: Route, spacing: float) -> RoutePlan:
+        """Plan nodes with their arc positions along the route polyline itself (what the online generator and
+        a recorded drive know; a simulated drive has its path's own, see ``write_drive``)."""
+        nodes, feats, index = plan_nodes(road_map, route, spacing)
+        steps = np.linalg.norm(np.diff(nodes, axis=0), axis=1)
+        return cls(nodes, feats, index, np.concatenate([[0.0], np.cumsum(steps)]))
+
+    def track(self, gps: np.ndarray, heading: float | None, near_s: float | None,
+              window: float = TRACK_WINDOW_M) -> tuple[float, float]:
+        """(arc position, distance to the route) of a GPS fix: its projection on the route's segments, searched
+        within ``window`` of ``near_s`` (everywhere when None, or when nothing is that near). A segment that
+        runs against the car's ``heading`` (rad) counts AGAINST_M farther: where the route passes a place twice
+        (into a dead end and out again) the fix is on the leg the car is driving."""
+        if len(self.nodes) < 2:
+            return float(self.s[0]), float(np.linalg.norm(self.nodes[0] - gps))
+        near = np.arange(len(self.nodes) - 1)
+        if near_s is not None:
+            inside = np.abs(self.s[:-1] - near_s) <= window
+            near = np.flatnonzero(inside) if inside.any() else near
+        a, b = self.nodes[near], self.nodes[near + 1]
+        ab = b - a
+        t = np.clip(((gps - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+        dist = np.linalg.norm(a + t[:, None] * ab - gps, axis=1)
+        score = dist
+        if heading is not None:
+            against = ab[:, 0] * math.cos(heading) + ab[:, 1] * math.sin(heading) < 0
+            score = dist + AGAINST_M * against
+        best = int(np.argmin(score))
+        return float(self.s[near[best]] + t[best] * (self.s[near[best] + 1] - self.s[near[best]])), float(dist[best])
+
+    def track_all(self, gps: np.ndarray, heading: np.ndarray) -> np.ndarray:
+        """The arc positions (T,) of a drive's fixes (T, 2), each searched around the last (``track``)."""
+        s = np.zeros(len(gps))
+        last: float | None = None
+        for i in range(len(gps)):
+            last = s[i] = self.track(gps[i], float(heading[i]), last)[0]
+        return s
+
+    def graph(self, gps: np.ndarray, s_ego: float, config: SampleConfig) -> dict[str, Any]:
+        return plan_graph(self.nodes, self.s, self.feats, gps, s_ego, config)
+
+
+def raster_grid(road_map: RoadMap, margin: float, resolution: float) -> tuple[np.ndarray, tuple[int, int]]:
+    """The north-up grid of a map's route rasters: the map-frame (x, y) of its top-left corner and its shape,
+    covering the roads' bounding box and ``margin`` metres around (the world's own margin)."""
+    lo, hi = road_map.bounds()
+    origin = np.array([lo[0] - margin, hi[1] + margin])
+    shape = (int(math.ceil((hi[1] - lo[1] + 2 * margin) / resolution)),
+             int(math.ceil((hi[0] - lo[0] + 2 * margin) / resolution)))
+    return origin, shape
 
 
 def route_raster(road_map: RoadMap, route: Route, origin: np.ndarray, shape: tuple[int, int],
@@ -100,14 +173,15 @@ def single_turns(heading: np.ndarray, s: np.ndarray) -> list[float]:
     return [math.degrees(t[1]) for t in turns]
 
 
-def maneuver_label(drive: Drive, i: int, horizon: float) -> str:
-    """The maneuver over the next ``horizon`` metres, from the path's turning (not only its end heading):
+def maneuver_label(path_s: np.ndarray, heading: np.ndarray, i: int, horizon: float) -> str:
+    """The maneuver over the next ``horizon`` metres of a path (frames' arc positions (T,) and unwrapped
+    headings (T,) rad), from its turning (not only its end heading):
     lane_following, left_turn / right_turn (>= 25 deg), sharp_left_turn / sharp_right_turn (>= 100 deg),
     u_turn (one turn >= 150 deg), s_bend (turns >= 25 deg to both sides). Several turns to one side (a double
     left) are labelled by the largest."""
-    s = drive.path_s
+    s = path_s
     j = min(int(np.searchsorted(s, s[i] + horizon)), len(s) - 1)
-    turns = [t for t in single_turns(drive.heading[i:j + 1], s[i:j + 1]) if abs(t) >= 25]
+    turns = [t for t in single_turns(heading[i:j + 1], s[i:j + 1]) if abs(t) >= 25]
     if not turns:
         return "lane_following"
     if min(turns) < 0 < max(turns):
@@ -129,32 +203,59 @@ def junction_label(road_map: RoadMap, route: Route, route_s: np.ndarray, s_now: 
     return "four_way" if best >= 4 else "three_way" if best == 3 else "none"
 
 
+@dataclass
+class Frames:
+    """The frames of one drive as its samples need them, whatever recorded them (the simulator, a car)."""
+
+    time: np.ndarray  # (T,) UNIX seconds
+    crop_pose: np.ndarray  # (T, 3) x, y, yaw where the semantic map is cropped
+    localisation: np.ndarray  # (T, 3) x, y, yaw the loader builds the targets from
+    gps: np.ndarray  # (T, 2) where the plan is matched (map frame)
+    imu_heading: np.ndarray  # (T,) rad: the baseline's route raster is turned by it
+    speed: np.ndarray  # (T,) m/s
+    true_pose: np.ndarray | None = None  # (T, 3) where the car really was: simulated drives only
+
+    @classmethod
+    def of_drive(cls, drive: Drive) -> Frames:
+        """A simulated drive's frames, cropped at the true pose."""
+        return cls(time=CLOCK_START + drive.time, crop_pose=np.column_stack([drive.position, drive.heading]),
+                   localisation=drive.localisation, gps=drive.gps, imu_heading=drive.imu_heading,
+                   speed=drive.speed, true_pose=np.column_stack([drive.position, drive.heading]))
+
+
 def write_drive(out: Path, road_map: RoadMap, world: World, route: Route, drive: Drive, is_sample: np.ndarray,
                 roads: np.ndarray, raster_origin: np.ndarray, config: SampleConfig, labels: list[tuple[str, str]],
                 map_warp: np.ndarray | None = None) -> None:
-    """Write every frame of a drive to ``out``: graphs/<i>.json for all, and for samples semantic/ and routed/."""
-    nodes, feats, index = plan_nodes(road_map, route, config.max_node_spacing)
-    # arc position of every plan node along the drive: a route that passes a place twice (a U-turn at a dead
-    # end) is never matched to the wrong visit
-    nodes_s = np.interp(np.arange(len(nodes)), np.asarray(index), drive.route_s)
+    """Write every frame of a simulated drive to ``out`` (``write_frames``)."""
+    plan = RoutePlan.along(road_map, route, config.max_node_spacing)
+    write_frames(out, road_map, world, route, plan, Frames.of_drive(drive), is_sample, roads, raster_origin,
+                 config, labels, {} if map_warp is None else {"map_warp": np.asarray(map_warp).tolist()})
+
+
+def write_frames(out: Path, road_map: RoadMap, semantic: SemanticSource, route: Route, plan: RoutePlan,
+                 frames: Frames, is_sample: np.ndarray, roads: np.ndarray, raster_origin: np.ndarray,
+                 config: SampleConfig, labels: list[tuple[str, str]], route_extra: dict[str, Any]) -> None:
+    """Write every frame to ``out``: graphs/<i>.json for all, and for samples semantic/ and routed/. The one
+    writer of generated and recorded drives."""
     raster = route_raster(road_map, route, raster_origin, roads.shape, config, roads)
     for folder in ("graphs", "semantic", "routed"):
         (out / folder).mkdir(parents=True, exist_ok=True)
     # the route as OSM node ids: what `tridentnet replay` drives again through the online generator
     # (and, for a drive on a stretched copy of the map, the stretch: osm.warp)
-    record: dict[str, Any] = {"osm_nodes": [int(n) for n in route.nodes]}
-    if map_warp is not None:
-        record["map_warp"] = np.asarray(map_warp).tolist()
+    record: dict[str, Any] = {"osm_nodes": [int(n) for n in route.nodes], **route_extra}
     (out / ROUTE_FILE).write_text(json.dumps(record))
-    for i in range(len(drive.time)):
-        graph = plan_graph(nodes, nodes_s, feats, drive.gps[i], float(drive.path_s[i]), config)
-        graph.update(_frame_record(road_map, drive, i, bool(is_sample[i]), labels[i]))
+    # where along the route each frame is: its GPS fix tracked along the route, as the online generator does
+    s = plan.track_all(frames.gps, frames.localisation[:, 2])
+    for i in range(len(frames.time)):
+        graph = plan.graph(frames.gps[i], float(s[i]), config)
+        graph.update(_frame_record(road_map, frames, i, bool(is_sample[i]), labels[i]))
         (out / "graphs" / f"{i}.json").write_text(json.dumps(graph))
         if not is_sample[i]:
             continue  # a context frame: its pose serves the targets, the loader reads no image of it
-        crop = world.crop(drive.position[i], float(drive.heading[i]), config.crop_size)
+        pose = frames.crop_pose[i]
+        crop = semantic.crop(pose[:2], float(pose[2]), config.crop_size)
         save_indexed_png(out / "semantic" / f"{i}.png", crop)
-        m = crop_affine(drive.gps[i], float(drive.imu_heading[i]), config.raster_size, config.raster_resolution,
+        m = crop_affine(frames.gps[i], float(frames.imu_heading[i]), config.raster_size, config.raster_resolution,
                         raster_origin, config.raster_resolution)
         plan_img = cv2.warpAffine(raster, m, (config.raster_size, config.raster_size),
                                   flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
@@ -201,24 +302,37 @@ def plan_graph(nodes: np.ndarray, nodes_s: np.ndarray, feats: list[set[str]], gp
     }
 
 
-def _frame_record(road_map: RoadMap, drive: Drive, i: int, is_sample: bool, label: tuple[str, str]) -> dict[str, Any]:
+def _frame_record(road_map: RoadMap, frames: Frames, i: int, is_sample: bool,
+                  label: tuple[str, str]) -> dict[str, Any]:
     """Pose (localisation, from which the loader builds targets), speed and the per-sample metadata."""
-    loc = drive.localisation[i]
-    lat, lon = road_map.frame.to_latlon(drive.gps[i])
-    return {
+    loc = frames.localisation[i]
+    lat, lon = road_map.frame.to_latlon(frames.gps[i])
+    record: dict[str, Any] = {
         "pose": [float(loc[0]), float(loc[1]), 0.0, *map(float, quaternion_from_yaw(float(loc[2])))],
-        "speed": round(float(drive.speed[i]), 4),
-        "timestamp": round(CLOCK_START + float(drive.time[i]), 3),
+        "speed": round(float(frames.speed[i]), 4),
+        "timestamp": round(float(frames.time[i]), 3),
         "is_sample": is_sample,
-        "true_pose": [float(drive.position[i, 0]), float(drive.position[i, 1]), float(drive.heading[i])],
+    }
+    if frames.true_pose is not None:
+        record["true_pose"] = [float(v) for v in frames.true_pose[i]]
+    record.update({
         "gps_latlon": [float(lat), float(lon)],
-        "imu_heading": float(drive.imu_heading[i]),
+        "imu_heading": float(frames.imu_heading[i]),
         "maneuver": label[0],
         "junction": label[1],
-    }
+    })
+    return record
 
 
 def drive_labels(road_map: RoadMap, route: Route, drive: Drive, horizon: float) -> list[tuple[str, str]]:
+    return path_labels(road_map, route, drive.route_s, drive.path_s, drive.path_s, drive.heading, horizon)
+
+
+def path_labels(road_map: RoadMap, route: Route, route_s: np.ndarray, ego_s: np.ndarray, path_s: np.ndarray,
+                heading: np.ndarray, horizon: float) -> list[tuple[str, str]]:
+    """(maneuver, junction) of every frame of a path: the junction from the arc positions of the route's OSM
+    nodes (N,) and of the ego (T,) along the route (one unit), the maneuver from the frames' arc positions along
+    their own path (T,) and their unwrapped headings (T,)."""
     degree = road_map.degree
-    return [(maneuver_label(drive, i, horizon), junction_label(road_map, route, drive.route_s, drive.path_s[i],
-                                                              horizon, degree)) for i in range(len(drive.time))]
+    return [(maneuver_label(path_s, heading, i, horizon),
+             junction_label(road_map, route, route_s, ego_s[i], horizon, degree)) for i in range(len(path_s))]

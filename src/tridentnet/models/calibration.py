@@ -17,7 +17,7 @@ import torch
 
 from tridentnet.data.plan import plan_features, plan_from_graph
 from tridentnet.errors import TridentError
-from tridentnet.generate.samples import SampleConfig, plan_graph, plan_nodes
+from tridentnet.generate.samples import RoutePlan, SampleConfig
 from tridentnet.models.config import ModelConfig
 from tridentnet.osm.ingest import RoadMap
 from tridentnet.world.render import World
@@ -58,15 +58,15 @@ def map_inputs(config: ModelConfig, count: int, seed: int = 0,
             continue
         if route.length < MIN_ROUTE_M:
             continue
-        nodes, feats, _ = plan_nodes(road_map, route, sample.max_node_spacing)
-        nodes_s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(nodes, axis=0), axis=1))])
+        plan = RoutePlan.along(road_map, route, sample.max_node_spacing)
+        nodes, nodes_s = plan.nodes, plan.s
         s = float(rng.uniform(0.2, 0.8) * nodes_s[-1])
         k = int(np.searchsorted(nodes_s, s))
         position = nodes[k - 1] + (nodes[k] - nodes[k - 1]) * (s - nodes_s[k - 1]) / max(nodes_s[k] - nodes_s[k - 1],
                                                                                        1e-9)
         direction = nodes[k] - nodes[k - 1]
         yaw = float(np.arctan2(direction[1], direction[0]) + rng.normal(0.0, 0.05))
-        graph = plan_graph(nodes, nodes_s, feats, position, s, sample)
+        graph = plan.graph(position, s, sample)
         xy, flag = plan_from_graph(graph, sample.traversed, sample.planned, "ego")
         crops.append(world.crop(position, yaw, config.crop_size))
         xys.append(xy)

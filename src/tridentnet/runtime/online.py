@@ -14,34 +14,25 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from tridentnet.api import Model, Prediction, Sample
 from tridentnet.data.plan import plan_from_graph
 from tridentnet.errors import TridentError
 from tridentnet.frames import ego_to_map
-from tridentnet.generate.samples import SampleConfig, plan_graph, plan_nodes
-from tridentnet.geometry import GEOMETRY, Geometry, check_same
+from tridentnet.generate.samples import TRACK_WINDOW_M, RoutePlan, SampleConfig, SemanticSource
+from tridentnet.geometry import Geometry, check_same
 from tridentnet.osm.ingest import RoadMap
 from tridentnet.osm.planner import Planner, Route
 from tridentnet.world.raster import SemanticRaster  # noqa: F401  (re-exported: the README's import)
-
-
-class SemanticSource(Protocol):
-    """Anything that gives the class-id crop around a pose: a generated ``World``, a ``SemanticRaster``."""
-
-    def crop(self, position: np.ndarray, yaw: float, size: int = GEOMETRY.crop_size,
-             resolution: float | None = None) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
 class OnlineConfig:
     replan_distance_m: float = 20.0  # re-plan (Dijkstra from here) when the GPS is this far from the route
     arrive_distance_m: float = 5.0  # the destination is reached within this distance (along the route)
-    track_window_m: float = 30.0  # the route's stretch searched for the ego, around the last match
+    track_window_m: float = TRACK_WINDOW_M  # the route's stretch searched for the ego, around the last match
     sample: SampleConfig = field(default_factory=SampleConfig)
     # OpenCV's threads for the crop (cv2.setNumThreads, process-wide; None leaves them): one 400 x 400 warp is
     # faster on one, and OpenCV's pool left spinning slows the model's next call (2 AVX2 cores, int8/onnx:
@@ -111,26 +102,12 @@ class OnlineGenerator:
         if len(route.nodes) < 2:
             raise TridentError("the route has fewer than two nodes")
         self.route = route
-        self.nodes, self.feats, _ = plan_nodes(self.map, route, self.config.sample.max_node_spacing)
-        steps = np.linalg.norm(np.diff(self.nodes, axis=0), axis=1)
-        self.nodes_s = np.concatenate([[0.0], np.cumsum(steps)])  # (N,) metres along the route
-        self.tree = cKDTree(self.nodes)
+        self.plan = RoutePlan.along(self.map, route, self.config.sample.max_node_spacing)
         self.s: float | None = None  # the ego's arc position, unknown until the first step
 
-    def _track(self, gps: np.ndarray) -> tuple[float, float]:
-        """(arc position, distance to the route) of the GPS fix: its projection on the route's segments, searched
-        around the last match (everywhere at the first step)."""
-        if self.s is None:
-            near = np.arange(len(self.nodes) - 1)
-        else:
-            window = np.abs(self.nodes_s[:-1] - self.s) <= self.config.track_window_m
-            near = np.flatnonzero(window) if window.any() else np.arange(len(self.nodes) - 1)
-        a, b = self.nodes[near], self.nodes[near + 1]
-        ab = b - a
-        t = np.clip(((gps - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
-        dist = np.linalg.norm(a + t[:, None] * ab - gps, axis=1)
-        best = int(np.argmin(dist))
-        return float(self.nodes_s[near[best]] + t[best] * np.linalg.norm(ab[best])), float(dist[best])
+    def _track(self, gps: np.ndarray, heading: float) -> tuple[float, float]:
+        """(arc position, distance to the route) of the GPS fix, searched around the last match."""
+        return self.plan.track(gps, heading, self.s, self.config.track_window_m)
 
     def _replan(self, gps: np.ndarray) -> None:
         """A new shortest route from the road node nearest the car to the destination."""
@@ -148,14 +125,14 @@ class OnlineGenerator:
         pose, gps = np.asarray(pose, np.float64), np.asarray(gps, np.float64)
         if pose.shape != (3,) or gps.shape != (2,) or not (np.isfinite(pose).all() and np.isfinite(gps).all()):
             raise TridentError("step: expected a finite pose (x, y, yaw) and gps (x, y) in the map frame")
-        s, off_route = self._track(gps)
+        s, off_route = self._track(gps, float(pose[2]))
         replanned = False
         if off_route > self.config.replan_distance_m:
             self._replan(gps)
-            s, off_route = self._track(gps)
+            s, off_route = self._track(gps, float(pose[2]))
             replanned = True
         self.s = s
-        graph = plan_graph(self.nodes, self.nodes_s, self.feats, gps, s, self.config.sample)
+        graph = self.plan.graph(gps, s, self.config.sample)
         xy, flags = plan_from_graph(graph, self.config.sample.traversed, self.config.sample.planned, "ego")
         crop = self.semantic.crop(pose[:2], float(pose[2]), self.model.config.crop_size)
         sample = Sample(semantic=crop, plan_xy=xy, plan_flags=flags)
@@ -163,7 +140,7 @@ class OnlineGenerator:
         assert isinstance(pred, Prediction)
         yaw = float(pose[2])
         modes_map = ego_to_map(pred.modes.reshape(-1, 2), pose[:2], yaw).reshape(pred.modes.shape)
-        remaining = float(self.nodes_s[-1] - s)
+        remaining = float(self.plan.s[-1] - s)
         return OnlineStep(prediction=pred, trajectory_map=modes_map[pred.best], modes_map=modes_map, sample=sample,
                           graph=graph, route_s=s, remaining_m=remaining,
                           arrived=remaining <= self.config.arrive_distance_m, replanned=replanned,

@@ -1,0 +1,445 @@
+"""``tridentnet dataset from-drives``: a dataset in the authors' layout from a car's own recorded drives.
+
+Per recording (``tridentnet.recordings``: a ROS bag, a CSV, a GPX track):
+
+1. **frames** at the localisation poses' own times (the GPS fixes' where there are no poses), thinned to the
+   dataset's 10 Hz; the GPS, IMU heading and speed are interpolated in time to each frame;
+2. **the route driven**: the trace (the poses where the recording has them, else the fixes) map-matched to
+   the OSM graph (``recordings.matching``); unmatched frames are dropped and counted, and the drive is cut
+   into pieces where the matching breaks, where the poses have a gap, or (``--split region``) where it
+   crosses between the train and test regions;
+3. **samples** of each piece by the same functions as ``tridentnet generate`` and the online generator
+   (``generate.samples``): the plan graph at the GPS fix along the matched route, the semantic crop at the
+   localisation pose, the baseline's route raster turned by the IMU heading, and the poses the loader builds
+   the targets from. Frames whose crop leaves the semantic map stay context frames, counted.
+
+What the simulator knows and a car does not differs in two places, both documented in docs/decisions.md: the
+crop is cut at the localisation pose (the generator cuts at the true pose, 2 cm and 0.1 deg away), and the
+ego's arc position is the GPS fix projected onto the matched route (the generator uses its path's).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import shutil
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import networkx as nx
+import numpy as np
+from tqdm.auto import tqdm
+
+from tridentnet.data.meta import INCOMPLETE_MARK
+from tridentnet.errors import TridentError
+from tridentnet.files import is_empty_folder
+from tridentnet.generate.generator import GENERATED_CONVENTIONS, SPLITS, RegionSplit, dataset_geometry
+from tridentnet.generate.samples import (
+    Frames,
+    RoutePlan,
+    SampleConfig,
+    path_labels,
+    raster_grid,
+    road_raster,
+    write_frames,
+)
+from tridentnet.geometry import GEOMETRY
+from tridentnet.maps import ODBL_NOTICE
+from tridentnet.osm.ingest import RoadMap
+from tridentnet.osm.planner import Route
+from tridentnet.recordings import Recording, read_recording
+from tridentnet.recordings.matching import MatchConfig, Matcher
+from tridentnet.version import __version__
+from tridentnet.world.config import WorldConfig
+from tridentnet.world.raster import SemanticRaster
+
+RECORDING_SUFFIXES = (".bag", ".mcap", ".db3", ".csv", ".gpx")
+SPLIT_RULES = ("drive", "region", "train", "test")
+
+
+@dataclass(frozen=True)
+class RecordedConfig:
+    rate_hz: float = 10.0  # frames per second kept (the generator's and the loader's rate)
+    max_gap_s: float = 0.5  # a longer gap between two kept frames cuts the drive in two
+    min_piece_m: float = 35.0  # a piece shorter than this holds no sample with a full 30 m future
+    sample_every: int = 1  # every n-th frame of a piece is a sample, the rest carry poses only
+    split: str = "drive"  # drive | region | train | test (see ``split_of``)
+    test_share: float = 0.2  # drives (or, by region, road nodes) in the test split
+    split_buffer_m: float = 75.0  # --split region: metres between the regions (the generator's)
+    raster_margin_m: float = WorldConfig().margin  # the route raster's margin around the roads (the generator's)
+    match: MatchConfig = field(default_factory=MatchConfig)
+    sample: SampleConfig = field(default_factory=SampleConfig)
+
+
+@dataclass
+class Track:
+    """A recording's frames in the map frame: what a piece of it is cut from."""
+
+    time: np.ndarray  # (T,) seconds
+    localisation: np.ndarray  # (T, 3)
+    gps: np.ndarray  # (T, 2)
+    imu_heading: np.ndarray  # (T,)
+    speed: np.ndarray  # (T,)
+    dropped: dict[str, int]
+
+    def take(self, index: np.ndarray) -> Track:
+        return Track(self.time[index], self.localisation[index], self.gps[index], self.imu_heading[index],
+                     self.speed[index], {})
+
+
+def _count(counter: dict[str, int], reason: str, n: int = 1) -> None:
+    if n:
+        counter[reason] = counter.get(reason, 0) + int(n)
+
+
+def thin(times: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Indices of ``times`` kept at about ``rate_hz``: each at least 0.9 periods after the last kept one (a
+    10 Hz stream with jitter keeps every message, a 50 Hz one every fifth)."""
+    keep, last = [], -math.inf
+    for k, t in enumerate(times):
+        if t - last >= 0.9 / rate_hz:
+            keep.append(k)
+            last = t
+    return np.array(keep, int)
+
+
+def _interp_angle(t: np.ndarray, tp: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    return np.interp(t, tp, np.unwrap(angle))
+
+
+def track_of(recording: Recording, road_map: RoadMap, rate_hz: float) -> Track:
+    """The frames of a recording in the map's frame (module docstring, step 1)."""
+    frame, dropped = road_map.frame, dict(recording.dropped)
+    poses = recording.poses_in(frame)
+    fixes = recording.gps_in(frame)
+    base = recording.pose.t if len(poses) else recording.gps.t
+    t = base[thin(base, rate_hz)]
+    if len(fixes):  # frames outside the fixes' span have no GPS to match their plan
+        inside = (t >= recording.gps.t[0]) & (t <= recording.gps.t[-1])
+        _count(dropped, "before the first or after the last GPS fix", int((~inside).sum()))
+        t = t[inside]
+        gps = np.column_stack([np.interp(t, recording.gps.t, fixes[:, 0]), np.interp(t, recording.gps.t, fixes[:, 1])])
+    if len(poses):
+        loc = np.column_stack([np.interp(t, recording.pose.t, poses[:, 0]), np.interp(t, recording.pose.t, poses[:, 1]),
+                               _interp_angle(t, recording.pose.t, poses[:, 2])])
+        if not len(fixes):
+            gps = loc[:, :2].copy()
+    else:  # GPS only (a GPX track): the car is where its fixes say, heading where it goes
+        loc = np.column_stack([gps, _motion_heading(gps)])
+    yaw = recording.imu.values[:, 0] if len(recording.imu) else np.zeros(0)
+    known = np.isfinite(yaw)
+    if known.sum() >= 2:
+        imu = _interp_angle(t, recording.imu.t[known], yaw[known])
+    else:  # no IMU heading: the localisation's (the baseline's raster is turned by it)
+        imu = loc[:, 2].copy()
+    if len(recording.speed):
+        speed = np.interp(t, recording.speed.t, recording.speed.values[:, 0])
+    else:
+        speed = _motion_speed(loc[:, :2], t)
+    loc[:, 2] = np.unwrap(loc[:, 2])
+    return Track(t, loc, gps, imu, speed, dropped)
+
+
+def _motion_heading(xy: np.ndarray, min_step: float = 0.5) -> np.ndarray:
+    """Heading (T,) of a trace from its motion: the direction to the next point at least ``min_step`` metres
+    away (the last one's for the last points; held while standing)."""
+    heading = np.zeros(len(xy))
+    j = 0
+    for i in range(len(xy)):
+        j = max(j, i)
+        while j < len(xy) - 1 and np.linalg.norm(xy[j] - xy[i]) < min_step:
+            j += 1
+        d = xy[j] - xy[i]
+        heading[i] = math.atan2(d[1], d[0]) if np.linalg.norm(d) >= min_step else (heading[i - 1] if i else 0.0)
+    return np.unwrap(heading)
+
+
+def _motion_speed(xy: np.ndarray, t: np.ndarray) -> np.ndarray:
+    if len(t) < 2:
+        return np.zeros(len(t))
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    return np.gradient(s, t)
+
+
+# ---- the route driven ---------------------------------------------------------------------------------------
+
+def route_of(road_map: RoadMap, edges: Sequence[tuple[int, int]]) -> Route:
+    """The route (OSM nodes) through a piece's matched edges, in order; where two consecutive edges do not
+    touch (a fix skipped a short edge), the shortest path between them."""
+    nodes = [int(edges[0][0]), int(edges[0][1])]
+    for u, v in edges[1:]:
+        if (u, v) == (nodes[-2], nodes[-1]):
+            continue
+        if u != nodes[-1]:
+            try:
+                nodes += [int(n) for n in nx.shortest_path(road_map.graph, nodes[-1], u, weight="length")[1:]]
+            except nx.NetworkXNoPath:
+                raise TridentError(f"map matching: no way from node {nodes[-1]} to {u}") from None
+        nodes.append(int(v))
+    xy = road_map.node_xy(nodes)
+    return Route(nodes=nodes, xy=xy, length=float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()))
+
+
+def pieces(track: Track, edges: Sequence[tuple[int, int] | None], chains: Sequence[tuple[int, int]],
+           regions: np.ndarray, config: RecordedConfig, dropped: dict[str, int]) -> list[tuple[np.ndarray, str]]:
+    """[(frame indices, split)] of the stretches a recording is cut into (module docstring, step 2);
+    ``regions`` (T,) the split of each frame ('' between the regions)."""
+    chain = np.full(len(edges), -1)
+    for c, (a, b) in enumerate(chains):
+        chain[a:b] = c
+    out: list[tuple[np.ndarray, str]] = []
+    current: list[int] = []
+
+    def close() -> None:
+        if not current:
+            return
+        index = np.array(current)
+        xy = track.localisation[index, :2]
+        length = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(index) > 1 else 0.0
+        if length < config.min_piece_m:
+            _count(dropped, f"in a stretch shorter than {config.min_piece_m:g} m", len(index))
+        else:
+            out.append((index, str(regions[index[0]])))
+        current.clear()
+
+    for i in range(len(edges)):
+        if edges[i] is None:
+            close()
+            continue  # counted by the matcher
+        if not regions[i]:
+            close()
+            _count(dropped, "between the train and test regions")
+            continue
+        if current and (chain[i] != chain[current[-1]] or regions[i] != regions[current[-1]]
+                        or track.time[i] - track.time[current[-1]] > config.max_gap_s):
+            close()
+        current.append(i)
+    close()
+    return out
+
+
+class _AtResolution:
+    """A semantic raster cropped at the dataset's resolution, whatever its own."""
+
+    def __init__(self, raster: SemanticRaster, resolution: float) -> None:
+        self.raster, self.resolution = raster, resolution
+
+    def crop(self, position: np.ndarray, yaw: float, size: int = GEOMETRY.crop_size,
+             resolution: float | None = None) -> np.ndarray:
+        return self.raster.crop(position, yaw, size, resolution or self.resolution)
+
+    def outside(self, pose: np.ndarray, size: int) -> float:
+        """The share of a crop at ``pose`` that lies outside the raster (on an 11 x 11 grid of its points)."""
+        u = (np.linspace(0.0, 1.0, 11) - 0.5) * size * self.resolution
+        gx, gy = np.meshgrid(u, u)
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        x = pose[0] + c * gx - s * gy
+        y = pose[1] + s * gx + c * gy
+        (x0, y1), r = self.raster.origin, self.raster.resolution
+        h, w = self.raster.raster.shape
+        inside = (x >= x0) & (x <= x0 + w * r) & (y <= y1) & (y >= y1 - h * r)
+        return float(1.0 - inside.mean())
+
+
+MAX_OUTSIDE = 0.25  # a crop with more than this share outside the semantic map is no sample
+
+
+# ---- the dataset --------------------------------------------------------------------------------------------
+
+def find_recordings(paths: Sequence[str | Path], kind: str | None = None) -> list[Path]:
+    """Every recording in ``paths`` (files, bag folders, folders holding them, searched recursively), sorted;
+    ``kind`` (bag, csv, gpx) keeps one kind. The same drive twice (``X/`` a bag and ``X.csv`` beside it, as
+    ``generate --recordings`` writes) is refused unless ``kind`` picks one."""
+    from tridentnet.recordings.ros import is_bag
+
+    kinds = {"bag": (".bag", ".mcap", ".db3"), "csv": (".csv",), "gpx": (".gpx",)}
+    if kind is not None and kind not in kinds:
+        raise TridentError(f"--kind: expected one of {', '.join(kinds)}, not {kind!r}")
+
+    def wanted(p: Path) -> bool:
+        if kind is None:
+            return True
+        return is_bag(p) if kind == "bag" else p.suffix.lower() in kinds[kind]
+
+    found: list[Path] = []
+
+    def walk(p: Path, top: bool) -> None:
+        if is_bag(p) or (p.is_file() and p.suffix.lower() in RECORDING_SUFFIXES):
+            if wanted(p):
+                found.append(p)
+        elif p.is_dir():
+            for child in sorted(p.iterdir()):
+                walk(child, False)
+        elif top:
+            raise TridentError(f"{p}: not a recording (.bag, a ROS 2 bag folder, .db3, .mcap, .csv, .gpx)")
+
+    for path in map(Path, paths):
+        if not path.exists():
+            raise TridentError(f"--drives {path}: no such file or folder")
+        walk(path, True)
+    if not found:
+        raise TridentError(f"--drives: no recording found in {', '.join(map(str, paths))}")
+    stems: dict[tuple[Path, str], Path] = {}
+    for p in found:
+        key = (p.parent, p.stem if p.is_file() else p.name)
+        if key in stems:
+            raise TridentError(f"{stems[key]} and {p}: the same drive twice? choose one kind with --kind bag|csv|gpx")
+        stems[key] = p
+    return sorted(found)
+
+
+def drive_splits(recordings: Sequence[Path], config: RecordedConfig) -> list[str]:
+    """The split of each recording: ``train`` / ``test`` for all (``--split train|test``); by drive, the name of
+    a ``train`` or ``test`` folder a recording sits in, else the last ``test_share`` of them by name."""
+    if config.split in ("train", "test"):
+        return [config.split] * len(recordings)
+    named = [next((part for part in reversed(p.parent.parts) if part in SPLITS), "") for p in recordings]
+    free = [k for k, name in enumerate(named) if not name]
+    if len(free) == 1 and len(recordings) == 1:
+        raise TridentError("--split drive needs two drives or more (or --split train|test for one)")
+    tests = max(1, round(config.test_share * len(free))) if free and config.test_share > 0 else 0
+    for rank, k in enumerate(free):
+        named[k] = "test" if rank >= len(free) - tests else "train"
+    return named
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    files = sorted(q for q in path.rglob("*") if q.is_file()) if path.is_dir() else [path]
+    for q in files:
+        with q.open("rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                digest.update(block)
+    return digest.hexdigest()
+
+
+def from_drives(map_path: str | Path, semantic_path: str | Path, drives: Sequence[str | Path], out: str | Path,
+                config: RecordedConfig | None = None, *, topics: Mapping[str, str] | None = None,
+                columns: Mapping[str, str] | None = None, crs: str | None = None, kind: str | None = None,
+                resolution: float = GEOMETRY.resolution) -> dict[str, Any]:
+    """Write the dataset (module docstring); returns its meta.json. Nothing is left at ``out`` on failure."""
+    from tridentnet.osm.ingest import read_map
+    from tridentnet.world.raster import read_semantic_map
+
+    config = config or RecordedConfig()
+    if config.split not in SPLIT_RULES:
+        raise TridentError(f"--split: expected one of {', '.join(SPLIT_RULES)}, not {config.split!r}")
+    if config.sample_every < 1:
+        raise TridentError("--sample-every must be at least 1")
+    map_path, semantic_path, out = Path(map_path), Path(semantic_path), Path(out)
+    if out.exists() and not is_empty_folder(out):
+        raise TridentError(f"{out}: exists and is not empty; choose a new folder")
+    recordings = find_recordings(drives, kind)
+    splits = drive_splits(recordings, config)
+    road_map = read_map(map_path)
+    semantic = _AtResolution(read_semantic_map(semantic_path, road_map.frame, bounds=road_map.bounds()), resolution)
+    region_rule = RegionSplit.for_map(road_map, 1.0 - config.test_share, config.split_buffer_m)
+    out.resolve().mkdir(parents=True, exist_ok=True)
+    (out / INCOMPLETE_MARK).write_text("tridentnet dataset from-drives is writing this dataset\n")
+    try:
+        drives_meta, counts, skipped = _write_all(out, road_map, semantic, recordings, splits, region_rule, config,
+                                                  topics, columns, crs)
+    except BaseException:
+        shutil.rmtree(out, ignore_errors=True)  # nothing half-written that looks complete
+        raise
+    sample = config.sample
+    meta = {
+        "format": "tridentnet",
+        "license": ODBL_NOTICE,
+        "recorded": {"name": "tridentnet dataset from-drives", "version": __version__,
+                     "map": {"file": map_path.name, "sha256": road_map.sha256},
+                     "semantic": {"file": semantic_path.name, "sha256": _sha256(semantic_path)},
+                     "config": asdict(config), "drives": drives_meta, "skipped": skipped},
+        "conventions": asdict(dataclasses.replace(GENERATED_CONVENTIONS, resolution=resolution,
+                                                  raster_resolution=sample.raster_resolution,
+                                                  crop_size=sample.crop_size, raster_size=sample.raster_size)),
+        "split": ({"by": "drive"} if config.split == "drive" else {"by": config.split}) if config.split != "region"
+        else {"by": "region", **region_rule.describe()},
+        "counts": counts,
+        "geometry": asdict(dataclasses.replace(dataset_geometry_of(sample), resolution=resolution)),
+    }
+    (out / "NOTICE.md").write_text(f"# Licence\n\n{ODBL_NOTICE}\n")
+    (out / "meta.json").write_text(json.dumps(meta, indent=2))
+    (out / INCOMPLETE_MARK).unlink()
+    return meta
+
+
+def dataset_geometry_of(sample: SampleConfig) -> Any:
+    from tridentnet.generate.generator import GeneratorConfig
+
+    return dataset_geometry(GeneratorConfig(sample=sample))
+
+
+def _write_all(out: Path, road_map: RoadMap, semantic: _AtResolution, recordings: Sequence[Path],
+               splits: Sequence[str], region_rule: RegionSplit, config: RecordedConfig,
+               topics: Mapping[str, str] | None, columns: Mapping[str, str] | None,
+               crs: str | None) -> tuple[list[dict[str, Any]], dict[str, dict[str, int]], dict[str, int]]:
+    matcher = Matcher(road_map, config.match)
+    origin, shape = raster_grid(road_map, config.raster_margin_m, config.sample.raster_resolution)
+    roads = road_raster(road_map, origin, shape, config.sample)
+    counts = {split: {"samples": 0, "drives": 0, "segments": 0} for split in SPLITS}
+    skipped: dict[str, int] = {}
+    drives_meta: list[dict[str, Any]] = []
+    lo, hi = road_map.bounds()
+    for path, split in tqdm(list(zip(recordings, splits, strict=True)), desc="from-drives", unit="drive",
+                            disable=None):
+        recording = read_recording(path, topics=topics, columns=columns, crs=crs)
+        track = track_of(recording, road_map, config.rate_hz)
+        trace = track.localisation[:, :2]
+        near = ((trace >= lo - config.match.radius_m) & (trace <= hi + config.match.radius_m)).all(1)
+        if not near.any():
+            centre = (lo + hi) / 2
+            far = float(np.min(np.linalg.norm(trace - centre, axis=1))) if len(trace) else math.nan
+            raise TridentError(f"{path}: the drive lies outside the map (its nearest frame is {far / 1000:,.1f} km "
+                               f"from the map's centre); is it of another place?")
+        dropped = dict(track.dropped)
+        match = matcher.match(trace)
+        for reason, n in match.dropped.items():
+            _count(dropped, f"map matching: {reason}", n)
+        regions = region_rule.region(trace) if config.split == "region" else np.full(len(trace), split)
+        kept = 0
+        segments: list[str] = []
+        for index, piece_split in pieces(track, match.edges, match.chains, regions, config, dropped):
+            piece = track.take(index)
+            edges = [e for e in (match.edges[k] for k in index) if e is not None]
+            name = f"{counts[piece_split]['segments']:04d}"
+            n = _write_piece(out / piece_split / name, road_map, semantic, route_of(road_map, edges), piece,
+                             roads, origin, config, dropped, recording.name)
+            counts[piece_split]["segments"] += 1
+            counts[piece_split]["samples"] += n
+            kept += len(index)
+            segments.append(f"{piece_split}/{name}")
+        for split_name in {s.split("/")[0] for s in segments}:
+            counts[split_name]["drives"] += 1
+        for reason, n in dropped.items():
+            _count(skipped, reason, n)
+        drives_meta.append({"recording": str(path), "name": recording.name, "frames": len(track.time) + sum(
+            n for r, n in track.dropped.items() if r.startswith("before")), "kept": kept, "segments": segments,
+            "skipped": dropped})
+    if not any(c["samples"] for c in counts.values()):
+        raise TridentError(f"none of the {len(recordings)} drives gave a sample (skipped: "
+                           f"{', '.join(f'{n} {r}' for r, n in skipped.items()) or 'nothing'})")
+    return drives_meta, {k: v for k, v in counts.items() if v["segments"]}, skipped
+
+
+def _write_piece(folder: Path, road_map: RoadMap, semantic: _AtResolution, route: Route, piece: Track,
+                 roads: np.ndarray, origin: np.ndarray, config: RecordedConfig, dropped: dict[str, int],
+                 name: str) -> int:
+    """One segment from one piece of a drive; returns its samples (before the loader's own choice)."""
+    sample = config.sample
+    plan = RoutePlan.along(road_map, route, sample.max_node_spacing)
+    frames = Frames(time=piece.time, crop_pose=piece.localisation, localisation=piece.localisation, gps=piece.gps,
+                    imu_heading=piece.imu_heading, speed=piece.speed)
+    s = plan.track_all(piece.gps, piece.localisation[:, 2])
+    on_map = np.array([semantic.outside(p, sample.crop_size) <= MAX_OUTSIDE for p in piece.localisation])
+    _count(dropped, "off the semantic map (kept as context frames)", int((~on_map).sum()))
+    is_sample = on_map & (np.arange(len(s)) % config.sample_every == 0)
+    path_s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(piece.localisation[:, :2], axis=0), axis=1))])
+    labels = path_labels(road_map, route, plan.s[plan.index], s, path_s, piece.localisation[:, 2], sample.horizon_m)
+    write_frames(folder, road_map, semantic, route, plan, frames, is_sample, roads, origin, sample, labels,
+                 {"recording": name, "time": [round(float(piece.time[0]), 3), round(float(piece.time[-1]), 3)]})
+    return int(is_sample.sum())

@@ -1,0 +1,165 @@
+"""``dataset from-drives`` against the generator: a simulated drive, written as its car would have recorded it
+(a ROS 2 bag, a CSV, a GPX track) with the world as a GeoTIFF, built back into a dataset gives the generator's
+own samples; and what a recording can do wrong ends in one line."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from tridentnet.cli import main
+from tridentnet.data.config import LoaderConfig
+from tridentnet.data.dataset import open_split
+from tridentnet.drive.config import DriveConfig
+from tridentnet.generate.generator import generate, preset_config
+from tridentnet.generate.recorded import RecordedConfig, drive_splits, route_of, thin
+from tridentnet.osm.ingest import read_map
+from tridentnet.osm.town import TownConfig, write_town
+from tridentnet.recordings import read_recording, utm_crs
+from tridentnet.recordings.tables import write_gpx
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A town, its generated dataset with the drives' recordings (localisation without noise: the car's
+    localisation pose is its true pose, where the generator crops), and the world as a GeoTIFF."""
+    folder = tmp_path_factory.mktemp("recorded")
+    town = folder / "town.osm"
+    write_town(town, TownConfig(blocks_x=4, blocks_y=4, seed=2))
+    config = dataclasses.replace(preset_config("nominal", 60, 0, sample_every=4),
+                                 samples={"train": 30, "test": 30},
+                                 drive=DriveConfig(localisation_sigma=0.0, localisation_yaw_sigma_deg=0.0))
+    generate(town, folder / "data", config, workers=1, recordings=folder / "rec")
+    assert main(["map", "semantic", str(town), "--data", str(folder / "data"), "--out", str(folder / "world.tif")]) == 0
+    frame = read_map(town).frame
+    return {"town": town, "data": folder / "data", "rec": folder / "rec", "tif": folder / "world.tif",
+            "folder": folder, "crs": Path(utm_crs(frame.lat0, frame.lon0))}
+
+
+def _from_drives(recorded: dict[str, Path], out: Path, *args: str) -> int:
+    return main(["dataset", "from-drives", "--map", str(recorded["town"]), "--semantic", str(recorded["tif"]),
+                 "--crs", str(recorded["crs"]), "--out", str(out), *args])
+
+
+def _frames(segment: Path) -> dict[float, tuple[int, dict]]:
+    graphs = (json.loads(p.read_text()) for p in (segment / "graphs").glob("*.json"))
+    return {round(g["timestamp"], 3): (int(p.stem), g) for p, g in zip((segment / "graphs").glob("*.json"), graphs,
+                                                                        strict=True)}
+
+
+def _pixels(png: Path) -> np.ndarray:
+    with Image.open(png) as image:
+        return np.asarray(image.convert("RGB"))
+
+
+def _nodes(graph: dict) -> np.ndarray:
+    nodes = graph["road_network"]["nodes"]
+    return np.array([nodes[k]["pose"] for k in sorted(nodes, key=int)])
+
+
+def test_a_recorded_drive_gives_the_generators_samples_back(recorded: dict[str, Path], tmp_path: Path) -> None:
+    """Recording + GeoTIFF + OSM -> the same routes, plan graphs (1e-6 m), targets' poses, crops and route
+    rasters (pixel for pixel) as the generator wrote, frame by frame (matched by timestamp)."""
+    back = tmp_path / "back"
+    assert _from_drives(recorded, back, "--drives", str(recorded["rec"]), "--kind", "bag") == 0
+    compared = frames = 0
+    for split in ("train", "test"):
+        built = {}
+        for segment in sorted((back / split).iterdir()):
+            built[json.loads((segment / "route.json").read_text())["recording"]] = segment
+        generated = sorted((recorded["data"] / split).iterdir())
+        assert sorted(built) == [s.name for s in generated]  # one segment per drive: nothing dropped
+        for segment in generated:
+            mine = built[segment.name]
+            assert json.loads((mine / "route.json").read_text())["osm_nodes"] == \
+                json.loads((segment / "route.json").read_text())["osm_nodes"]
+            theirs, ours = _frames(segment), _frames(mine)
+            assert sorted(theirs) == sorted(ours)
+            for t, (j, want) in theirs.items():
+                k, got = ours[t]
+                frames += 1
+                np.testing.assert_allclose(_nodes(got), _nodes(want), atol=1e-6)
+                for key in ("traversed_path", "planned_path", "stops", "signals", "crossings"):
+                    assert got[key] == want[key], (segment, j, key)
+                np.testing.assert_allclose(got["pose"], want["pose"], atol=1e-6)
+                np.testing.assert_allclose(got["gps_latlon"], want["gps_latlon"], atol=1e-9)
+                assert abs(got["speed"] - want["speed"]) < 1e-3
+                if want["is_sample"]:
+                    assert got["is_sample"]
+                    for folder in ("semantic", "routed"):
+                        np.testing.assert_array_equal(_pixels(mine / folder / f"{k}.png"),
+                                                      _pixels(segment / folder / f"{j}.png"), err_msg=f"{segment} {j}")
+                    compared += 1
+    assert frames > 500 and compared >= 60
+    # the loader reads it: at least the generator's samples (it marks no frame a context frame to trim a split)
+    for split in ("train", "test"):
+        assert len(open_split(back, split, LoaderConfig(), tmp_path / "cache")) >= 30
+
+
+@pytest.mark.parametrize("kind", ["csv", "gpx"])
+def test_a_csv_and_a_gpx_track_become_datasets(recorded: dict[str, Path], tmp_path: Path, kind: str,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """The CSV has the bag's streams; the GPX track its fixes alone (so the crops sit where the GPS says)."""
+    drives = recorded["rec"] / "test"
+    if kind == "gpx":
+        drives = tmp_path / "tracks"
+        drives.mkdir()
+        for csv in sorted((recorded["rec"] / "test").glob("*.csv")):
+            write_gpx(drives / f"{csv.stem}.gpx", read_recording(csv, crs=str(recorded["crs"])))
+    out = tmp_path / kind
+    assert _from_drives(recorded, out, "--drives", str(drives), "--kind", kind, "--split", "test") == 0
+    assert len(open_split(out, "test", LoaderConfig(), tmp_path / "cache")) >= 30
+    assert main(["dataset", "info", str(out)]) == 0
+    assert "recorded drives; frames skipped" in capsys.readouterr().out
+
+
+def test_bad_recordings_end_in_one_line(recorded: dict[str, Path], tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    bag = next((recorded["rec"] / "test").iterdir())
+    bag = bag if bag.is_dir() else next(p for p in (recorded["rec"] / "test").iterdir() if p.is_dir())
+    far = tmp_path / "far.csv"  # the same drive's fixes 400 km away
+    rows = [r.split(",") for r in (recorded["rec"] / "test" / f"{bag.name}.csv").read_text().splitlines()]
+    lat = rows[0].index("lat")
+    far.write_text("time,lat,lon\n" + "".join(f"{r[0]},{float(r[lat]) + 4.0:.7f},{r[lat + 1]}\n" for r in rows[1:]
+                                               if r[lat]))
+    truncated = tmp_path / "cut" / bag.name
+    truncated.mkdir(parents=True)
+    (truncated / "metadata.yaml").write_text((bag / "metadata.yaml").read_text())
+    mcap = next(bag.glob("*.mcap"))
+    (truncated / mcap.name).write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    cases = {
+        "outside the map": ["--drives", str(far), "--split", "test"],
+        "not a readable bag": ["--drives", str(truncated), "--split", "test"],
+        "no such file or folder": ["--drives", str(tmp_path / "nothing"), "--split", "test"],
+        "the same drive twice": ["--drives", str(recorded["rec"] / "test")],
+        "unknown role": ["--drives", str(bag), "--split", "test", "--topics", "wheel=/odom"],
+    }
+    for message, args in cases.items():
+        out = tmp_path / f"out-{len(message)}"
+        assert _from_drives(recorded, out, *args) == 2, message
+        err = capsys.readouterr().err.strip()
+        assert message in err and len(err.splitlines()) == 1 and "Traceback" not in err, err
+        assert not out.exists() or not any(out.iterdir())  # nothing half-written
+
+
+def test_the_route_through_matched_edges_fills_a_skipped_edge(recorded: dict[str, Path]) -> None:
+    road_map = read_map(recorded["town"])
+    a, b = next(iter(road_map.graph.edges()))
+    c = next(n for n in road_map.graph.successors(b) if n != a)
+    d = next((n for n in road_map.graph.successors(c) if n != b), None)
+    if d is None:
+        pytest.skip("no three-edge path from the first edge")
+    route = route_of(road_map, [(a, b), (a, b), (c, d)])  # (b, c) was skipped between two fixes
+    assert route.nodes == [a, b, c, d]
+
+
+def test_frames_thin_to_the_rate_and_splits_follow_folders() -> None:
+    assert thin(np.arange(0, 1.0, 0.02), 10.0).tolist() == [0, 5, 10, 15, 20, 25, 30, 35, 40, 45]
+    assert len(thin(0.1 * np.arange(20) + np.random.default_rng(0).normal(0, 0.003, 20), 10.0)) == 20
+    paths = [Path("r/train/a"), Path("r/test/b"), Path("x/c"), Path("x/d"), Path("x/e"), Path("x/f"), Path("x/g")]
+    assert drive_splits(paths, RecordedConfig()) == ["train", "test", "train", "train", "train", "train", "test"]
