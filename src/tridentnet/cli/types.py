@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any, TypeAlias
 
-from jsonargparse.typing import restricted_number_type
+from jsonargparse.typing import ClosedUnitInterval, restricted_number_type
 
 from tridentnet.errors import TridentError
 from tridentnet.training.config import MAX_SEED
@@ -60,6 +60,7 @@ else:
     Window = whole(1, 100_000)
     Seeds = whole(1, 20)
     NonNegative = at_least(0.0)
+    Share = ClosedUnitInterval  # a number in 0..1
 
 
 def latlon_or_node(text: str) -> int | tuple[float, float]:
