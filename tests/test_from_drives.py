@@ -163,3 +163,19 @@ def test_frames_thin_to_the_rate_and_splits_follow_folders() -> None:
     assert len(thin(0.1 * np.arange(20) + np.random.default_rng(0).normal(0, 0.003, 20), 10.0)) == 20
     paths = [Path("r/train/a"), Path("r/test/b"), Path("x/c"), Path("x/d"), Path("x/e"), Path("x/f"), Path("x/g")]
     assert drive_splits(paths, RecordedConfig()) == ["train", "test", "train", "train", "train", "train", "test"]
+
+
+def test_replay_of_a_recording_scores_against_what_the_car_did(recorded: dict[str, Path], model_file: Path,
+                                                               tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bag = next(p for p in sorted((recorded["rec"] / "test").iterdir()) if p.is_dir())
+    report = tmp_path / "replay.json"
+    assert main(["replay", "--bag", str(bag), "--map", str(recorded["town"]), "--semantic", str(recorded["tif"]),
+                 "--checkpoint", str(model_file), "--crs", str(recorded["crs"]), "--json", str(report)]) == 0
+    out = capsys.readouterr().out
+    assert "step latency  p50" in out and "frame budget" in out
+    result = json.loads(report.read_text())
+    frames = len(list((recorded["data"] / "test" / bag.name / "graphs").glob("*.json")))
+    assert result["frames"] == frames and result["scores"]["samples"] > 0.5 * frames
+    assert np.isfinite(result["scores"]["ade_full"]) and 0.0 <= result["scores"]["dac_full"] <= 1.0
+    assert main(["replay", "--bag", str(bag), "--map", str(recorded["town"]), "--checkpoint", str(model_file)]) == 2
+    assert "--semantic" in capsys.readouterr().err

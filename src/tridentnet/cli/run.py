@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from tridentnet.cli import command
 from tridentnet.cli.types import Seed, Threads, latlon_or_node
@@ -87,12 +88,13 @@ def cmd_export(*, checkpoint: str, out: str, format: ExportFormat = "onnx", forc
           "outputs modes, covariances, probabilities, trajectory in the ego frame)")
 
 
-@command(aliases={"--from": "--start"})
+@command(aliases={"--from": "--start", "--recording": "--bag"})
 def cmd_replay(*, map: str, checkpoint: str, data: str | None = None, segment: str | None = None,
                start: str | None = None, to: str | None = None, seed: Seed = 0, backend: BackendChoice = "auto",
                precision: PrecisionChoice = "auto", realtime: bool = False, out: str | None = None,
                json: str | None = None, cache_dir: str | None = None, semantic: str | None = None,
-               force: bool = False) -> None:
+               bag: str | None = None, topics: str | None = None, columns: str | None = None,
+               crs: str | None = None, force: bool = False) -> None:
     """
     Args:
         map: the OSM map the dataset was generated from (or: helsinki)
@@ -109,7 +111,12 @@ def cmd_replay(*, map: str, checkpoint: str, data: str | None = None, segment: s
         json: also write latency and scores to this JSON file
         cache_dir: processed-dataset cache (default ~/.cache/tridentnet)
         semantic: the semantic map to crop from: a GeoTIFF (any CRS) or a PNG + .pgw (default: the drive's
-            generated world)
+            generated world; a recording needs it)
+        bag: or a car's recording: a ROS 1 .bag, a ROS 2 bag (folder, .db3, .mcap), a .csv or a .gpx, driven at
+            its own timestamps along its map-matched route (also --recording)
+        topics: which bag topic is which: gps=/fix,imu=/imu/data,pose=/odom (default: found by message type)
+        columns: CSV header names for ours: time=t,lat=latitude,...
+        crs: the recording's localisation poses' CRS, e.g. EPSG:32635 (UTM 35N)
         force: replace existing output files
     """
     import numpy as np
@@ -124,15 +131,24 @@ def cmd_replay(*, map: str, checkpoint: str, data: str | None = None, segment: s
     for flag, value in (("out", out), ("json", json)):
         if value:
             check_output(Path(value), f"--{flag}", force)
-    if bool(data) == bool(start):
-        raise TridentError("replay: give --data DIR --segment SPLIT/NAME (a recorded drive) or --from A --to B "
-                           "(a new drive)")
+    if len([v for v in (data, start, bag) if v]) != 1:
+        raise TridentError("replay: give --data DIR --segment SPLIT/NAME (a generated drive), --from A --to B "
+                           "(a new drive) or --bag FILE (a car's recording)")
+    if bag and not semantic:
+        raise TridentError("replay --bag: give the semantic map the car drove in (--semantic map.tif)")
     if data and not segment or start and not to:
         raise TridentError("replay: --data needs --segment, and --from needs --to")
     model = load(checkpoint, backend=backend, precision=precision)
     road_map = read_map(resolve_map(map))
     world_map = read_semantic_map(semantic, road_map.frame, bounds=road_map.bounds()) if semantic else None
-    if data:
+    if bag:
+        from tridentnet.cli.data import pairs
+        from tridentnet.runtime.replay import replay_recording
+
+        assert world_map is not None
+        result = replay_recording(model, road_map, Path(bag), world_map, topics=pairs(topics, "--topics"),
+                                  columns=pairs(columns, "--columns"), crs=crs, realtime=realtime)
+    elif data:
         assert segment is not None
         result = replay(model, road_map, Path(data), segment, realtime=realtime,
                         cache_dir=Path(cache_dir) if cache_dir else None, semantic=world_map)
@@ -146,6 +162,7 @@ def cmd_replay(*, map: str, checkpoint: str, data: str | None = None, segment: s
     print(f"replay {result['segment']}: {len(ms)} frames, step latency p50 {p50:.2f} ms, p99 {p99:.2f} ms, "
           f"max {worst:.2f} ms ({model.config.name}, {model.precision}/{model.backend}, "
           f"{torch.get_num_threads()} threads)")
+    print(latency_table(ms))
     if model.choice is not None:
         print(f"  inference path {model.choice.path} (auto: {model.choice.reason})")
     if scores.get("samples"):
@@ -153,6 +170,8 @@ def cmd_replay(*, map: str, checkpoint: str, data: str | None = None, segment: s
                  if "crops_equal_to_dataset" in scores else "")
         print(f"  online on its {scores['samples']} samples: ADE {scores['ade_full']:.3f} m, "
               f"FDE {scores['fde']:.3f} m, DAC {scores['dac_full']:.3f}{equal}")
+    for why, n in scores.get("skipped", {}).items():
+        print(f"  skipped {n} frames of the recording: {why}")
     if out:
         frame_strip(result, model.config.resolution, Path(out), force=force)
         print(f"  frames: {out}")
@@ -162,6 +181,17 @@ def cmd_replay(*, map: str, checkpoint: str, data: str | None = None, segment: s
                                 "auto": model.choice.reason if model.choice else None},
                   "scores": scores}
         write_json(Path(json), report, force=force)
+
+
+def latency_table(ms: Any, budget_ms: float = 100.0) -> str:
+    """The step latencies (ms) as a table: percentiles, the worst, and the steps over the 10 Hz frame budget."""
+    import numpy as np
+
+    rows = [("p50", np.percentile(ms, 50)), ("p90", np.percentile(ms, 90)), ("p99", np.percentile(ms, 99)),
+            ("max", ms.max())]
+    over = int((ms > budget_ms).sum())
+    return "  step latency  " + "  ".join(f"{k} {v:7.2f} ms" for k, v in rows) + \
+        f"  | over the {budget_ms:.0f} ms frame budget: {over} of {len(ms)}"
 
 
 @command()

@@ -1,5 +1,5 @@
-"""``tridentnet replay``: a generated drive driven again through the online generator, frame by frame, or a
-new drive between two points of a map (``replay_route``).
+"""``tridentnet replay``: a generated drive driven again through the online generator, frame by frame, a new
+drive between two points of a map (``replay_route``), or a car's own recording (``replay_recording``).
 
 The dataset's meta.json names the map (checked by its sha256) and the world the generator rendered; the
 segment's ``route.json`` the route. Each frame's true pose, GPS fix and IMU heading go into
@@ -151,6 +151,50 @@ def replay_route(model: Model, road_map: RoadMap, start: int | tuple[float, floa
     scores = _scores([steps[i] for i in rows], targets[rows], model)
     return {"segment": f"route of {route.length:.0f} m", "frames": frames, "steps": steps, "latencies": latencies,
             "scores": scores}
+
+
+def replay_recording(model: Model, road_map: RoadMap, recording: Path, semantic: SemanticSource, *,
+                     topics: dict[str, str] | None = None, columns: dict[str, str] | None = None,
+                     crs: str | None = None, realtime: bool = False, progress: bool = True) -> dict[str, Any]:
+    """A recorded drive (a bag, a CSV, a GPX track) through the online generator, frame by frame at its own
+    timestamps: its frames, its map-matched route and its pieces as ``dataset from-drives`` builds them
+    (``generate.recorded``), each piece driven along its own route; scored against what the car then did (the
+    loader's targets from the recorded localisation poses)."""
+    from tridentnet.data.targets import segment_targets
+    from tridentnet.generate.recorded import RecordedConfig, pieces, route_of, track_of
+    from tridentnet.recordings import read_recording
+    from tridentnet.recordings.matching import Matcher
+
+    config = RecordedConfig()
+    rec = read_recording(recording, topics=topics, columns=columns, crs=crs)
+    track = track_of(rec, road_map, config.rate_hz)
+    match = Matcher(road_map, config.match).match(track.localisation[:, :2])
+    dropped = dict(track.dropped)
+    cut = pieces(track, match.edges, match.chains, np.full(len(track.time), "test"), config, dropped)
+    if not cut:
+        raise TridentError(f"{recording}: no stretch of the drive could be matched to the map's roads "
+                           f"(skipped: {', '.join(f'{n} {r}' for r, n in dropped.items()) or 'nothing'})")
+    loader = LoaderConfig(horizon=model.config.cvae.horizon)
+    steps: dict[int, Any] = {}
+    latencies, chosen, targets, frames = [], [], [], []
+    for number, (index, _) in enumerate(cut):
+        route = route_of(road_map, [e for e in (match.edges[k] for k in index) if e is not None])
+        piece = [Frame(j=int(k), pose=track.localisation[k], gps=track.gps[k],
+                       imu_heading=float(track.imu_heading[k]), time=float(track.time[k])) for k in index]
+        online = OnlineGenerator(model, road_map, semantic, route=route)
+        got, lat = _drive(online, piece, f"{rec.name} {number + 1}/{len(cut)}", realtime, progress)
+        steps.update(got)
+        latencies.append(lat)
+        frames += piece
+        loc = track.localisation[index]
+        truth, ok, _ = segment_targets(loc[:, :2], loc[:, 2], loader.horizon, loader.spacing, loader.densify)
+        rows = [i for i in range(len(index)) if ok[i] and track.speed[index[i]] > loader.min_speed]
+        chosen += [got[int(index[i])] for i in rows]
+        targets += [truth[i] for i in rows]
+    scores = _scores(chosen, np.asarray(targets), model)
+    scores["skipped"] = dropped
+    return {"segment": f"{rec.name} ({len(cut)} piece{'s' * (len(cut) > 1)})", "frames": frames, "steps": steps,
+            "latencies": np.concatenate(latencies), "scores": scores}
 
 
 def _scores(steps: list, targets: np.ndarray, model: Model) -> dict[str, Any]:
