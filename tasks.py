@@ -86,6 +86,14 @@ def verdict(report_path: Path) -> None:
         print(f"  {key.upper():<9} model {model[key]:.3f}  plan {plan[key]:.3f}  -> {word}")
 
 
+def parallel() -> list[str]:
+    """pytest-xdist's options for the whole suite: a worker per two cores up to four, a test file's tests in one
+    worker (its module fixtures are built once); each worker takes its share of the cores (tests/conftest.py).
+    Two workers on two cores: 6 min 47 s against 10 min 10 s in one process (AMD EPYC, 2026-12-21)."""
+    cores = os.cpu_count() or 1
+    return [] if cores < 2 else ["-n", str(min(4, max(2, cores // 2))), "--dist", "loadfile"]
+
+
 def test_job(extra: list[str]) -> None:
     """ruff and the layers contract (lint-imports, pyproject.toml), then mypy (in the background, beside the tests:
     about 40 s cold on two cores) and pytest. With extra arguments (a single test file, -k ...) only pytest runs."""
@@ -97,7 +105,7 @@ def test_job(extra: list[str]) -> None:
     print(f"+ {PY} -m mypy (in the background)", flush=True)
     mypy = subprocess.Popen([str(PY), "-m", "mypy"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
-    tests = subprocess.run([str(PY), "-m", "pytest"], cwd=ROOT)
+    tests = subprocess.run([str(PY), "-m", "pytest", *parallel()], cwd=ROOT)
     types = mypy.communicate()[0]
     print(types.strip(), flush=True)
     if mypy.returncode:

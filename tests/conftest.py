@@ -12,7 +12,19 @@ from tridentnet.data.fixture import FixtureConfig, write_fixture
 # inference "auto" means the model as trained in the suite (tests/test_auto.py measures for real), and nothing
 # the suite builds lands in the user's own cache
 os.environ["TRIDENTNET_FASTPATH"] = "fp32/eager"
-os.environ.setdefault("TRIDENTNET_CACHE", str(Path(__import__("tempfile").mkdtemp(prefix="tridentnet-tests-"))))
+# under pytest-xdist (`tasks.py test` runs two workers on two cores) each worker gets its share of the cores:
+# two workers of two spinning OpenMP threads each on two cores run torch many times slower, not twice
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    _threads = max(1, (os.cpu_count() or 1) // int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+    os.environ.setdefault("OMP_NUM_THREADS", str(_threads))
+    os.environ.setdefault("MKL_NUM_THREADS", str(_threads))
+    import torch
+
+    torch.set_num_threads(_threads)
+# (one folder for all xdist workers of a run: an ONNX graph, exported once, serves them all; its writes are atomic)
+_RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+os.environ.setdefault("TRIDENTNET_CACHE", str(Path(__import__("tempfile").gettempdir()) / f"tridentnet-tests-{_RUN}")
+                      if _RUN else str(Path(__import__("tempfile").mkdtemp(prefix="tridentnet-tests-"))))
 
 SMALL = FixtureConfig(splits={"train": 3, "test": 3}, arm=30.0, speed=10.0, stop_frames=3, seed=0)
 
@@ -46,3 +58,15 @@ def cache_dir(tmp_path: Path) -> Path:
 @pytest.fixture(scope="session")
 def shared_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("cache")
+
+
+@pytest.fixture(scope="module")
+def reference_threads():  # type: ignore[no-untyped-def]
+    """Two torch threads while the authors' test vector is reproduced: it agrees to 1e-5 there, while float32
+    sums taken in another order (one thread, as an xdist worker has) differ by up to 1.5e-5."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    yield
+    torch.set_num_threads(before)

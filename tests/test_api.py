@@ -49,7 +49,7 @@ def test_pil_bilinear_is_pils_resize_bit_for_bit(vector: dict[str, np.ndarray]) 
 
 
 def test_imported_weights_reproduce_the_authors_outputs_from_our_inputs(
-        authors_pth: Path, vector: dict[str, np.ndarray], tmp_path: Path) -> None:
+        authors_pth: Path, vector: dict[str, np.ndarray], tmp_path: Path, reference_threads: None) -> None:
     out = tmp_path / "att.safetensors"
     assert main(["import-weights", str(authors_pth), "--out", str(out)]) == 0
     model = tridentnet.load(out)

@@ -42,7 +42,7 @@ def vector() -> dict[str, np.ndarray]:
 
 
 @pytest.fixture(scope="module")
-def outputs(vector: dict[str, np.ndarray]) -> dict[str, object]:
+def outputs(vector: dict[str, np.ndarray], reference_threads: None) -> dict[str, object]:
     config = recipe_model("reference")
     net = build_model(config).eval()
     net.load_state_dict(from_reference(_reference_weights(int(vector["seed"]))))
