@@ -101,7 +101,8 @@ def compare(generated: Path, built: Path, split: str = "test") -> dict[str, Any]
 
 def run(out: Path, noise: str, samples: int) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
-    data, recs, tif, back = out / f"gen-{noise}", out / f"rec-{noise}", out / f"world-{noise}.tif", out / f"back-{noise}"
+    data, recs, back = out / f"gen-{noise}", out / f"rec-{noise}", out / f"back-{noise}"
+    tif = out / f"world-{noise}.tif"
     config = preset_config("nominal", samples, 0, sample_every=8, train_samples=1)
     if noise == "zero":
         config = dataclasses.replace(config, drive=DriveConfig(localisation_sigma=0.0, localisation_yaw_sigma_deg=0.0))
@@ -110,8 +111,8 @@ def run(out: Path, noise: str, samples: int) -> dict[str, Any]:
     if not tif.is_file():
         assert main(["map", "semantic", "helsinki", "--data", str(data), "--out", str(tif)]) == 0
     if not back.is_dir():
-        assert main(["dataset", "from-drives", "--map", "helsinki", "--semantic", str(tif), "--drives", str(recs / "test"),
-                     "--kind", "bag", "--split", "test", "--crs", "EPSG:32635", "--sample-every", "8",
+        assert main(["dataset", "from-drives", "--map", "helsinki", "--semantic", str(tif),
+                     "--drives", str(recs / "test"), "--kind", "bag", "--split", "test", "--crs", "EPSG:32635", "--sample-every", "8",
                      "--out", str(back)]) == 0
     result = {"noise": noise, **compare(data, back)}
     (out / f"roundtrip-{noise}.json").write_text(json.dumps(result, indent=1))

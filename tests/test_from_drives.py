@@ -165,8 +165,8 @@ def test_frames_thin_to_the_rate_and_splits_follow_folders() -> None:
     assert drive_splits(paths, RecordedConfig()) == ["train", "test", "train", "train", "train", "train", "test"]
 
 
-def test_replay_of_a_recording_scores_against_what_the_car_did(recorded: dict[str, Path], model_file: Path,
-                                                               tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_replay_of_a_recording_scores_against_what_the_car_did(
+        recorded: dict[str, Path], model_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bag = next(p for p in sorted((recorded["rec"] / "test").iterdir()) if p.is_dir())
     report = tmp_path / "replay.json"
     assert main(["replay", "--bag", str(bag), "--map", str(recorded["town"]), "--semantic", str(recorded["tif"]),

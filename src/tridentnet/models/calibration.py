@@ -58,15 +58,15 @@ def map_inputs(config: ModelConfig, count: int, seed: int = 0,
             continue
         if route.length < MIN_ROUTE_M:
             continue
-        plan = RoutePlan.along(road_map, route, sample.max_node_spacing)
-        nodes, nodes_s = plan.nodes, plan.s
+        route_plan = RoutePlan.along(road_map, route, sample.max_node_spacing)
+        nodes, nodes_s = route_plan.nodes, route_plan.s
         s = float(rng.uniform(0.2, 0.8) * nodes_s[-1])
         k = int(np.searchsorted(nodes_s, s))
         position = nodes[k - 1] + (nodes[k] - nodes[k - 1]) * (s - nodes_s[k - 1]) / max(nodes_s[k] - nodes_s[k - 1],
                                                                                        1e-9)
         direction = nodes[k] - nodes[k - 1]
         yaw = float(np.arctan2(direction[1], direction[0]) + rng.normal(0.0, 0.05))
-        graph = plan.graph(position, s, sample)
+        graph = route_plan.graph(position, s, sample)
         xy, flag = plan_from_graph(graph, sample.traversed, sample.planned, "ego")
         crops.append(world.crop(position, yaw, config.crop_size))
         xys.append(xy)
