@@ -112,8 +112,8 @@ def run(out: Path, noise: str, samples: int) -> dict[str, Any]:
         assert main(["map", "semantic", "helsinki", "--data", str(data), "--out", str(tif)]) == 0
     if not back.is_dir():
         assert main(["dataset", "from-drives", "--map", "helsinki", "--semantic", str(tif),
-                     "--drives", str(recs / "test"), "--kind", "bag", "--split", "test", "--crs", "EPSG:32635", "--sample-every", "8",
-                     "--out", str(back)]) == 0
+                     "--drives", str(recs / "test"), "--kind", "bag", "--split", "test", "--crs", "EPSG:32635",
+                     "--sample-every", "8", "--out", str(back)]) == 0
     result = {"noise": noise, **compare(data, back)}
     (out / f"roundtrip-{noise}.json").write_text(json.dumps(result, indent=1))
     return result
