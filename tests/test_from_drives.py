@@ -132,8 +132,16 @@ def test_bad_recordings_end_in_one_line(recorded: dict[str, Path], tmp_path: Pat
     (truncated / "metadata.yaml").write_text((bag / "metadata.yaml").read_text())
     mcap = next(bag.glob("*.mcap"))
     (truncated / mcap.name).write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    back_in_time = tmp_path / "back.csv"  # two rows swapped: the clock goes back
+    lines = (recorded["rec"] / "test" / f"{bag.name}.csv").read_text().splitlines()
+    back_in_time.write_text("\n".join([lines[0], lines[2], lines[1], *lines[3:]]) + "\n")
+    nan_fix = tmp_path / "nan.csv"
+    nan_fix.write_text("\n".join([lines[0], lines[1].replace(lines[1].split(",")[1], "nan", 1), *lines[2:]]) + "\n")
     cases = {
         "outside the map": ["--drives", str(far), "--split", "test"],
+        "timestamps not increasing": ["--drives", str(back_in_time), "--split", "test"],
+        "is not finite": ["--drives", str(nan_fix), "--split", "test"],
+        "no topic '/nope' for gps": ["--drives", str(bag), "--split", "test", "--topics", "gps=/nope"],
         "not a readable bag": ["--drives", str(truncated), "--split", "test"],
         "no such file or folder": ["--drives", str(tmp_path / "nothing"), "--split", "test"],
         "the same drive twice": ["--drives", str(recorded["rec"] / "test")],
@@ -145,6 +153,22 @@ def test_bad_recordings_end_in_one_line(recorded: dict[str, Path], tmp_path: Pat
         err = capsys.readouterr().err.strip()
         assert message in err and len(err.splitlines()) == 1 and "Traceback" not in err, err
         assert not out.exists() or not any(out.iterdir())  # nothing half-written
+
+
+def test_a_region_split_keeps_the_regions_apart(recorded: dict[str, Path], tmp_path: Path) -> None:
+    """--split region: train below the generator's split line, test above, frames in the buffer skipped."""
+    out = tmp_path / "regions"
+    assert _from_drives(recorded, out, "--drives", str(recorded["rec"]), "--kind", "bag", "--split", "region",
+                        "--test-share", "0.5") == 0
+    meta = json.loads((out / "meta.json").read_text())
+    rule = meta["split"]
+    assert set(meta["counts"]) == {"train", "test"} and rule["by"] == "region"
+    axis = 0 if rule["axis"] == "east" else 1
+    for split in meta["counts"]:
+        for graphs in (out / split).glob("*/graphs"):
+            xy = np.array([json.loads(p.read_text())["pose"][:2] for p in graphs.glob("*.json")])
+            side = xy[:, axis] - rule["threshold_m"]
+            assert (side < -rule["buffer_m"]).all() if split == "train" else (side > rule["buffer_m"]).all()
 
 
 def test_the_route_through_matched_edges_fills_a_skipped_edge(recorded: dict[str, Path]) -> None:
