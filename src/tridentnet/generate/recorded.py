@@ -32,6 +32,7 @@ from typing import Any
 
 import networkx as nx
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
 from tqdm.auto import tqdm
 
 from tridentnet.data.meta import INCOMPLETE_MARK
@@ -58,6 +59,10 @@ from tridentnet.world.config import WorldConfig
 from tridentnet.world.raster import SemanticRaster
 
 RECORDING_SUFFIXES = (".bag", ".mcap", ".db3", ".csv", ".gpx")
+# a drive with fixes alone: its heading and speed from its track smoothed over this long (a Gaussian's sigma),
+# the heading towards the point this far ahead (GPS jitter of a metre turns a 1 m step by tens of degrees)
+GPS_SMOOTHING_S = 1.0
+HEADING_BASE_M = 3.0
 SPLIT_RULES = ("drive", "region", "train", "test")
 
 
@@ -128,8 +133,9 @@ def track_of(recording: Recording, road_map: RoadMap, rate_hz: float) -> Track:
                                _interp_angle(t, recording.pose.t, poses[:, 2])])
         if not len(fixes):
             gps = loc[:, :2].copy()
-    else:  # GPS only (a GPX track): the car is where its fixes say, heading where it goes
-        loc = np.column_stack([gps, _motion_heading(gps)])
+    else:  # GPS only (a GPX track): the car is where its fixes say, heading where its smoothed track goes
+        moving = gaussian_filter1d(gps, GPS_SMOOTHING_S * rate_hz, axis=0, mode="nearest") if len(gps) > 1 else gps
+        loc = np.column_stack([gps, _motion_heading(moving, HEADING_BASE_M)])
     yaw = recording.imu.values[:, 0] if len(recording.imu) else np.zeros(0)
     known = np.isfinite(yaw)
     if known.sum() >= 2:
@@ -138,8 +144,8 @@ def track_of(recording: Recording, road_map: RoadMap, rate_hz: float) -> Track:
         imu = loc[:, 2].copy()
     if len(recording.speed):
         speed = np.interp(t, recording.speed.t, recording.speed.values[:, 0])
-    else:
-        speed = _motion_speed(loc[:, :2], t)
+    else:  # from the motion (of the smoothed track where there are no poses: a fix's jitter is no speed)
+        speed = _motion_speed(loc[:, :2] if len(poses) else moving, t)
     loc[:, 2] = np.unwrap(loc[:, 2])
     return Track(t, loc, gps, imu, speed, dropped)
 
