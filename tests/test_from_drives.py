@@ -203,3 +203,21 @@ def test_replay_of_a_recording_scores_against_what_the_car_did(
     assert np.isfinite(result["scores"]["ade_full"]) and 0.0 <= result["scores"]["dac_full"] <= 1.0
     assert main(["replay", "--bag", str(bag), "--map", str(recorded["town"]), "--checkpoint", str(model_file)]) == 2
     assert "--semantic" in capsys.readouterr().err
+
+
+def test_a_short_stub_the_matching_strays_into_is_no_u_turn() -> None:
+    """A car cutting a corner past a 7 m stub was matched into it and out again (Helsinki test drive 0000): the
+    route keeps no U-turn there, and keeps one at the end of a 40 m dead end."""
+    import types
+
+    import networkx as nx
+
+    from tridentnet.generate.recorded import _without_spurs
+
+    graph = nx.DiGraph()
+    for u, v, length in ((1, 2, 50.0), (2, 3, 7.0), (2, 4, 40.0), (2, 5, 60.0)):
+        graph.add_edge(u, v, length=length)
+        graph.add_edge(v, u, length=length)
+    road_map = types.SimpleNamespace(graph=graph)
+    assert _without_spurs(road_map, [1, 2, 3, 2, 5]) == [1, 2, 5]  # type: ignore[arg-type]
+    assert _without_spurs(road_map, [1, 2, 4, 2, 5]) == [1, 2, 4, 2, 5]  # type: ignore[arg-type]

@@ -186,8 +186,24 @@ def route_of(road_map: RoadMap, edges: Sequence[tuple[int, int]]) -> Route:
             except nx.NetworkXNoPath:
                 raise TridentError(f"map matching: no way from node {nodes[-1]} to {u}") from None
         nodes.append(int(v))
+    nodes = _without_spurs(road_map, nodes)
     xy = road_map.node_xy(nodes)
     return Route(nodes=nodes, xy=xy, length=float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()))
+
+
+MIN_UTURN_STUB_M = 10.0  # no car turns round in a stub shorter than its turning circle
+
+
+def _without_spurs(road_map: RoadMap, nodes: list[int]) -> list[int]:
+    """The route without out-and-back excursions into edges shorter than MIN_UTURN_STUB_M (x, y, x): a car
+    cutting a corner past a short stub is matched into it for a fix or two, and the route would turn there."""
+    out: list[int] = []
+    for n in nodes:
+        out.append(n)
+        while len(out) >= 3 and out[-1] == out[-3] and \
+                float(road_map.graph.edges[out[-3], out[-2]]["length"]) < MIN_UTURN_STUB_M:
+            del out[-2:]
+    return out
 
 
 def pieces(track: Track, edges: Sequence[tuple[int, int] | None], chains: Sequence[tuple[int, int]],
