@@ -53,8 +53,11 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     table = (tmp_path / "study" / "paper.md").read_text()
     for row in ("| TridentNet (raster) | 1 |", "| TridentNetV2-STPF | 1 |", "| *paper* | | *1.511*",
                 "| ground truth | 1 | 0.000", "| follow the plan | 1 |", "selection `prior`", "selection `drivable`",
-                "# table2-intersection.yaml"):
+                "# table2-intersection.yaml", "### Table 3", "| TridentNetV2-STPF | 11,482,193 |",
+                "| TridentNet (raster) | 16,771,837 |", "31.5 % fewer parameters (the paper: 31 %)"):
         assert row in table
+    table3 = json.loads((tmp_path / "study" / "paper.json").read_text())["table3"]
+    assert table3["TridentNetV2-STPF"]["batch1_ms"] > 0 and "threads" in table3["device"]
     runs = tmp_path / "study" / "runs" / "intersection-quick"
     stamp = json.loads((runs / "stpf-seed0.json").read_text())
     assert stamp["train"]["variant"] == "stpf" and len(stamp["data_sha256"]) == 64

@@ -142,6 +142,9 @@ def test_bench_quick_reports_every_line(net0, tmp_path: Path, capsys: pytest.Cap
     assert set(result["inference"]["batch1"]) >= {"per-sample reference (eager)", "eager batched", "fp32/jit",
                                                   "fp32/onnx", "int8/onnx"}
     assert result["training"]["32-true"]["samples_per_s"] > 0
+    assert {name: m["parameters"] for name, m in result["models"].items()} == {  # the paper's 11.5M and 16.8M
+        "TridentNetV2-STPF": 11_482_193, "TridentNet (raster)": 16_771_837}
+    assert "model TridentNet (raster)" in printed
     auto = result["auto"]  # the fastest of the paths that passed, as auto timed them
     passing = auto["timings_ms"]
     assert "fp32/eager" in passing and f"{auto['precision']}/{auto['backend']}" in passing

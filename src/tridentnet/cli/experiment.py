@@ -28,6 +28,8 @@ PAPER_FILES = ("table1-nominal", "table2-intersection")
 COLUMNS = ("ade_full", "ade_half", "fde", "mde", "dac_full", "dac_half")
 SELECTIONS = ("prior", "drivable")  # the paper's arg-max, and ours
 REFERENCE_ROWS = ("ground truth", "follow the plan", "constant velocity")
+# the paper's Table 3: parameters and average inference time (its machine, not named there)
+PAPER_TABLE3 = {"TridentNetV2-STPF": ("11.5M", "6.18 ms"), "TridentNet (raster)": ("16.8M", "6.22 ms")}
 
 
 def _spec(name: str) -> dict[str, Any]:
@@ -155,6 +157,29 @@ def _table(title: str, spec: dict[str, Any], reports: dict[str, list[dict[str, A
     return "\n".join(lines)
 
 
+def _table3(quick: bool) -> dict[str, Any]:
+    """Table 3 measured here by the bench's own timing (``runtime.bench.bench_models``), beside the paper's."""
+    import time
+
+    import torch
+
+    from tridentnet.devices import cpu_identity
+    from tridentnet.runtime.bench import bench_models
+
+    measured = bench_models(quick, torch.device("cpu"))
+    device = f"{cpu_identity()['model']}, {torch.get_num_threads()} threads, torch {torch.__version__}"
+    lines = [f"### Table 3: size and batch-1 inference ({device}, {time.strftime('%Y-%m-%d')})", "",
+             "| model | parameters | batch-1 generate, eager fp32 (median) | paper: parameters | paper: inference |",
+             "|---|---|---|---|---|"]
+    for name, m in measured.items():
+        paper = PAPER_TABLE3.get(name, ("-", "-"))
+        lines.append(f"| {name} | {m['parameters']:,} | {m['batch1_ms']:.2f} ms | {paper[0]} | {paper[1]} |")
+    reduction = 1 - measured["TridentNetV2-STPF"]["parameters"] / measured["TridentNet (raster)"]["parameters"]
+    lines += ["", f"The graph plan's model has {100 * reduction:.1f} % fewer parameters (the paper: 31 %). The "
+              "fastest path on this CPU is in `tridentnet bench` (results/bench.md)."]
+    return {"markdown": "\n".join(lines), "measured": {"device": device, **measured}}
+
+
 @command()
 def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
                          only: list[str] | None = None, map: str | None = None) -> None:
@@ -199,8 +224,10 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
         sections += [f"```yaml\n# {name}.yaml\n{yaml.safe_dump(specs[name], sort_keys=False)}```", ""]
         for selection in SELECTIONS:
             sections += [_table(name, specs[name], reports[name][selection], selection), ""]
+    table3 = _table3(quick)
+    sections += [table3["markdown"], ""]
     write_text(root / "paper.md", "\n".join(sections), force=True, what="the study's tables")
     write_json(root / "paper.json", {"seeds": seeds, "quick": quick, "experiments": specs, "reports": {
         name: {s: {label: [r["results"] for r in runs] for label, runs in by.items()} for s, by in sel.items()}
-        for name, sel in reports.items()}}, force=True, allow_nan=True)
+        for name, sel in reports.items()}, "table3": table3["measured"]}, force=True, allow_nan=True)
     print(f"wrote {root / 'paper.md'} and {root / 'paper.json'}")

@@ -127,6 +127,43 @@ def bench_inference(net: TrajectoryGenerator, quick: bool, device: torch.device,
     return out
 
 
+def example_raster(config: ModelConfig, batch: int) -> torch.Tensor:
+    """Rasterized plans (B, 3, R, R) uint8 as the baseline reads them: a white road with the green route along it."""
+    size = config.raster_size
+    raster = torch.zeros(batch, 3, size, size, dtype=torch.uint8)
+    road = slice(size // 2 - 8, size // 2 + 8)
+    raster[:, :, :, road] = 255
+    raster[:, 0, : size // 2 + 1, size // 2 - 4: size // 2 + 4] = 0
+    raster[:, 2, : size // 2 + 1, size // 2 - 4: size // 2 + 4] = 0
+    return raster
+
+
+def bench_models(quick: bool, device: torch.device) -> dict[str, dict[str, float]]:
+    """The paper's Table 3: each model's parameters and its eager float32 batch-1 ``generate`` (the default
+    recipe; TridentNetV2-STPF and the rasterized TridentNet, timed interleaved)."""
+    from tridentnet.models.networks import count_parameters
+
+    fns: dict[str, Callable[[], Any]] = {}
+    params: dict[str, int] = {}
+    for config in (recipe_model("default"), recipe_model("default", ModelConfig(model="tridentnet"))):
+        torch.manual_seed(0)
+        net = build_model(config).eval().to(device)
+        batch = {k: v.to(device) for k, v in example_batch(config, 1).items()}
+        if config.model == "tridentnet":
+            batch["raster"] = example_raster(config, 1).to(device)
+        params[config.name] = count_parameters(net)
+
+        def run(net: TrajectoryGenerator = net, batch: dict[str, torch.Tensor] = batch) -> None:
+            with torch.inference_mode():
+                net.generate(batch)
+
+        fns[config.name] = run
+    rounds, repeats = (3, 10) if quick else (7, 30)
+    stats = compare(fns, warmup=3, rounds=rounds, repeats=repeats)
+    return {name: {"parameters": params[name], "batch1_ms": stats[name]["median_s"] * 1e3,
+                   "iqr_ms": stats[name]["iqr_s"] * 1e3} for name in fns}
+
+
 def bench_training(config: ModelConfig, quick: bool, precision: str, cache: SplitCache) -> dict[str, float]:
     """Samples per second of Adam steps at batch 32 with the loader's batched reads from a memory-mapped cache
     and the recipe's augmentation and gradient clip, as a training step runs them."""
@@ -242,6 +279,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", threads: int = 0,
         "cpu_flags": cpu["flags"], "threads": torch.get_num_threads(), "torch": torch.__version__,
         "date": time.strftime("%Y-%m-%d"), "forward_gflop_per_sample": 2 * forward_macs(config) / 1e9,
         "inference": bench_inference(net, quick, dev, paths),
+        "models": bench_models(quick, dev),
     }
     if dev.type == "cpu":
         from tridentnet.models.auto import candidates, measure
@@ -285,6 +323,9 @@ def format_bench(result: dict[str, Any]) -> str:
     for name, o in result.get("online", {}).items():
         lines.append(f"online step ({name}: {o['precision']}/{o['backend']}, {o['steps']} steps): p50 "
                      f"{o['p50_s'] * 1e3:.2f} ms, p99 {o['p99_s'] * 1e3:.2f} ms, max {o['max_s'] * 1e3:.2f} ms")
+    for name, m in result.get("models", {}).items():
+        lines.append(f"model {name:22s} {m['parameters'] / 1e6:6.2f} M parameters, batch-1 generate (eager fp32) "
+                     f"{m['batch1_ms']:6.2f} ms (IQR {m['iqr_ms']:.2f})")
     a = result["assembly"]["samples_per_s_per_core"]
     lines.append(f"sample assembly from the cache: {a:,.0f} samples/s on one core")
     for precision, t in result.get("training", {}).items():
