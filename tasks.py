@@ -89,7 +89,8 @@ def verdict(report_path: Path) -> None:
 def parallel() -> list[str]:
     """pytest-xdist's options for the whole suite: a worker per two cores up to four, a test file's tests in one
     worker (its module fixtures are built once); each worker takes its share of the cores (tests/conftest.py).
-    Two workers on two cores: 6 min 47 s against 10 min 10 s in one process (AMD EPYC, 2026-12-21)."""
+    Two workers on two cores: pytest 6 min 57 s from a clean clone against 10 min 10 s in one process (AMD EPYC,
+    2026-12-21)."""
     cores = os.cpu_count() or 1
     return [] if cores < 2 else ["-n", str(min(4, max(2, cores // 2))), "--dist", "loadfile"]
 

@@ -21,7 +21,6 @@ ego's arc position is the GPS fix projected onto the matched route (the generato
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import shutil
@@ -38,6 +37,7 @@ from tqdm.auto import tqdm
 from tridentnet.data.meta import INCOMPLETE_MARK
 from tridentnet.errors import TridentError
 from tridentnet.files import is_empty_folder
+from tridentnet.frames import crop_affine
 from tridentnet.generate.generator import GENERATED_CONVENTIONS, SPLITS, RegionSplit, dataset_geometry
 from tridentnet.generate.samples import (
     Frames,
@@ -50,7 +50,7 @@ from tridentnet.generate.samples import (
 )
 from tridentnet.geometry import GEOMETRY
 from tridentnet.maps import ODBL_NOTICE
-from tridentnet.osm.ingest import RoadMap
+from tridentnet.osm.ingest import RoadMap, file_sha256
 from tridentnet.osm.planner import Route
 from tridentnet.recordings import Recording, read_recording
 from tridentnet.recordings.matching import MatchConfig, Matcher
@@ -90,10 +90,11 @@ class Track:
     imu_heading: np.ndarray  # (T,)
     speed: np.ndarray  # (T,)
     dropped: dict[str, int]
+    read: int = 0  # frames at the rate before any was dropped
 
     def take(self, index: np.ndarray) -> Track:
         return Track(self.time[index], self.localisation[index], self.gps[index], self.imu_heading[index],
-                     self.speed[index], {})
+                     self.speed[index], {}, len(index))
 
 
 def _count(counter: dict[str, int], reason: str, n: int = 1) -> None:
@@ -123,6 +124,7 @@ def track_of(recording: Recording, road_map: RoadMap, rate_hz: float) -> Track:
     fixes = recording.gps_in(frame)
     base = recording.pose.t if len(poses) else recording.gps.t
     t = base[thin(base, rate_hz)]
+    read = len(t)
     if len(fixes):  # frames outside the fixes' span have no GPS to match their plan
         inside = (t >= recording.gps.t[0]) & (t <= recording.gps.t[-1])
         _count(dropped, "before the first or after the last GPS fix", int((~inside).sum()))
@@ -147,7 +149,7 @@ def track_of(recording: Recording, road_map: RoadMap, rate_hz: float) -> Track:
     else:  # from the motion (of the smoothed track where there are no poses: a fix's jitter is no speed)
         speed = _motion_speed(loc[:, :2] if len(poses) else moving, t)
     loc[:, 2] = np.unwrap(loc[:, 2])
-    return Track(t, loc, gps, imu, speed, dropped)
+    return Track(t, loc, gps, imu, speed, dropped, read)
 
 
 def _motion_heading(xy: np.ndarray, min_step: float = 0.5) -> np.ndarray:
@@ -255,16 +257,13 @@ class _AtResolution:
         return self.raster.crop(position, yaw, size, resolution or self.resolution)
 
     def outside(self, pose: np.ndarray, size: int) -> float:
-        """The share of a crop at ``pose`` that lies outside the raster (on an 11 x 11 grid of its points)."""
-        u = (np.linspace(0.0, 1.0, 11) - 0.5) * size * self.resolution
-        gx, gy = np.meshgrid(u, u)
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        x = pose[0] + c * gx - s * gy
-        y = pose[1] + s * gx + c * gy
-        (x0, y1), r = self.raster.origin, self.raster.resolution
+        """The share of a crop at ``pose`` that lies outside the raster: an 11 x 11 grid of its pixels taken to
+        raster pixels by the crop's own transform (``frames.crop_affine``)."""
+        m = crop_affine(pose[:2], float(pose[2]), size, self.resolution, self.raster.origin, self.raster.resolution)
+        u, v = np.meshgrid(np.linspace(0.0, size, 11), np.linspace(0.0, size, 11))
+        col, row = m @ np.stack([u.ravel(), v.ravel(), np.ones(u.size)])
         h, w = self.raster.raster.shape
-        inside = (x >= x0) & (x <= x0 + w * r) & (y <= y1) & (y >= y1 - h * r)
-        return float(1.0 - inside.mean())
+        return float(1.0 - ((col >= 0) & (col <= w) & (row >= 0) & (row <= h)).mean())
 
 
 MAX_OUTSIDE = 0.25  # a crop with more than this share outside the semantic map is no sample
@@ -329,16 +328,6 @@ def drive_splits(recordings: Sequence[Path], config: RecordedConfig) -> list[str
     return named
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    files = sorted(q for q in path.rglob("*") if q.is_file()) if path.is_dir() else [path]
-    for q in files:
-        with q.open("rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                digest.update(block)
-    return digest.hexdigest()
-
-
 def from_drives(map_path: str | Path, semantic_path: str | Path, drives: Sequence[str | Path], out: str | Path,
                 config: RecordedConfig | None = None, *, topics: Mapping[str, str] | None = None,
                 columns: Mapping[str, str] | None = None, crs: str | None = None, kind: str | None = None,
@@ -374,13 +363,12 @@ def from_drives(map_path: str | Path, semantic_path: str | Path, drives: Sequenc
         "license": ODBL_NOTICE,
         "recorded": {"name": "tridentnet dataset from-drives", "version": __version__,
                      "map": {"file": map_path.name, "sha256": road_map.sha256},
-                     "semantic": {"file": semantic_path.name, "sha256": _sha256(semantic_path)},
+                     "semantic": {"file": semantic_path.name, "sha256": file_sha256(semantic_path)},
                      "config": asdict(config), "drives": drives_meta, "skipped": skipped},
         "conventions": asdict(dataclasses.replace(GENERATED_CONVENTIONS, resolution=resolution,
                                                   raster_resolution=sample.raster_resolution,
                                                   crop_size=sample.crop_size, raster_size=sample.raster_size)),
-        "split": ({"by": "drive"} if config.split == "drive" else {"by": config.split}) if config.split != "region"
-        else {"by": "region", **region_rule.describe()},
+        "split": {"by": config.split, **(region_rule.describe() if config.split == "region" else {})},
         "counts": counts,
         "geometry": asdict(dataclasses.replace(dataset_geometry_of(sample), resolution=resolution)),
     }
@@ -439,9 +427,8 @@ def _write_all(out: Path, road_map: RoadMap, semantic: _AtResolution, recordings
             counts[split_name]["drives"] += 1
         for reason, n in dropped.items():
             _count(skipped, reason, n)
-        drives_meta.append({"recording": str(path), "name": recording.name, "frames": len(track.time) + sum(
-            n for r, n in track.dropped.items() if r.startswith("before")), "kept": kept, "segments": segments,
-            "skipped": dropped})
+        drives_meta.append({"recording": str(path), "name": recording.name, "frames": track.read, "kept": kept,
+                            "segments": segments, "skipped": dropped})
     if not any(c["samples"] for c in counts.values()):
         raise TridentError(f"none of the {len(recordings)} drives gave a sample (skipped: "
                            f"{', '.join(f'{n} {r}' for r, n in skipped.items()) or 'nothing'})")
@@ -462,6 +449,7 @@ def _write_piece(folder: Path, road_map: RoadMap, semantic: _AtResolution, route
     is_sample = on_map & (np.arange(len(s)) % config.sample_every == 0)
     path_s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(piece.localisation[:, :2], axis=0), axis=1))])
     labels = path_labels(road_map, route, plan.s[plan.index], s, path_s, piece.localisation[:, 2], sample.horizon_m)
-    write_frames(folder, road_map, semantic, route, plan, frames, is_sample, roads, origin, sample, labels,
-                 {"recording": name, "time": [round(float(piece.time[0]), 3), round(float(piece.time[-1]), 3)]})
+    write_frames(folder, road_map, semantic, route, plan, frames, is_sample, roads, origin, sample, labels, s=s,
+                 route_extra={"recording": name,
+                              "time": [round(float(piece.time[0]), 3), round(float(piece.time[-1]), 3)]})
     return int(is_sample.sum())

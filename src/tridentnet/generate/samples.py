@@ -218,9 +218,9 @@ class Frames:
     @classmethod
     def of_drive(cls, drive: Drive) -> Frames:
         """A simulated drive's frames, cropped at the true pose."""
-        return cls(time=CLOCK_START + drive.time, crop_pose=np.column_stack([drive.position, drive.heading]),
-                   localisation=drive.localisation, gps=drive.gps, imu_heading=drive.imu_heading,
-                   speed=drive.speed, true_pose=np.column_stack([drive.position, drive.heading]))
+        true_pose = np.column_stack([drive.position, drive.heading])
+        return cls(time=CLOCK_START + drive.time, crop_pose=true_pose, localisation=drive.localisation, gps=drive.gps,
+                   imu_heading=drive.imu_heading, speed=drive.speed, true_pose=true_pose)
 
 
 def write_drive(out: Path, road_map: RoadMap, world: World, route: Route, drive: Drive, is_sample: np.ndarray,
@@ -229,23 +229,26 @@ def write_drive(out: Path, road_map: RoadMap, world: World, route: Route, drive:
     """Write every frame of a simulated drive to ``out`` (``write_frames``)."""
     plan = RoutePlan.along(road_map, route, config.max_node_spacing)
     write_frames(out, road_map, world, route, plan, Frames.of_drive(drive), is_sample, roads, raster_origin,
-                 config, labels, {} if map_warp is None else {"map_warp": np.asarray(map_warp).tolist()})
+                 config, labels, route_extra=None if map_warp is None else {"map_warp": np.asarray(map_warp).tolist()})
 
 
 def write_frames(out: Path, road_map: RoadMap, semantic: SemanticSource, route: Route, plan: RoutePlan,
                  frames: Frames, is_sample: np.ndarray, roads: np.ndarray, raster_origin: np.ndarray,
-                 config: SampleConfig, labels: list[tuple[str, str]], route_extra: dict[str, Any]) -> None:
+                 config: SampleConfig, labels: list[tuple[str, str]], *, s: np.ndarray | None = None,
+                 route_extra: dict[str, Any] | None = None) -> None:
     """Write every frame to ``out``: graphs/<i>.json for all, and for samples semantic/ and routed/. The one
-    writer of generated and recorded drives."""
+    writer of generated and recorded drives. ``s``: the frames' arc positions along the route where the caller
+    has tracked them already (``plan.track_all``), else tracked here."""
     raster = route_raster(road_map, route, raster_origin, roads.shape, config, roads)
     for folder in ("graphs", "semantic", "routed"):
         (out / folder).mkdir(parents=True, exist_ok=True)
     # the route as OSM node ids: what `tridentnet replay` drives again through the online generator
     # (and, for a drive on a stretched copy of the map, the stretch: osm.warp)
-    record: dict[str, Any] = {"osm_nodes": [int(n) for n in route.nodes], **route_extra}
+    record: dict[str, Any] = {"osm_nodes": [int(n) for n in route.nodes], **(route_extra or {})}
     (out / ROUTE_FILE).write_text(json.dumps(record))
     # where along the route each frame is: its GPS fix tracked along the route, as the online generator does
-    s = plan.track_all(frames.gps, frames.localisation[:, 2])
+    if s is None:
+        s = plan.track_all(frames.gps, frames.localisation[:, 2])
     for i in range(len(frames.time)):
         graph = plan.graph(frames.gps[i], float(s[i]), config)
         graph.update(_frame_record(road_map, frames, i, bool(is_sample[i]), labels[i]))
