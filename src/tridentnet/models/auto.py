@@ -196,7 +196,8 @@ def measure(net: TrajectoryGenerator, paths: list[tuple[str, str]],
         else:
             built[name] = fast
     with torch.inference_mode():
-        timings = _time_batch1(built, inputs)
+        # ms to the microsecond, the one copy the reason and the record both print from
+        timings = {k: round(v, 3) for k, v in _time_batch1(built, inputs).items()}
     eligible = [name for name in timings if tuple(name.split("/")) in paths] or ["fp32/eager"]
     best = min(eligible, key=timings.__getitem__)
     eager = timings["fp32/eager"]
@@ -206,4 +207,4 @@ def measure(net: TrajectoryGenerator, paths: list[tuple[str, str]],
     else:
         reason = (f"the fastest of {len(timings)} passing paths at batch 1: {timings[best]:.2f} ms against eager "
                   f"float32's {eager:.2f} ms ({eager / timings[best]:.2f}x)")
-    return Choice(precision, backend, reason, {k: round(v, 3) for k, v in timings.items()}, rejected)
+    return Choice(precision, backend, reason, timings, rejected)
