@@ -258,11 +258,17 @@ def write_frames(out: Path, road_map: RoadMap, semantic: SemanticSource, route: 
         pose = frames.crop_pose[i]
         crop = semantic.crop(pose[:2], float(pose[2]), config.crop_size)
         save_indexed_png(out / "semantic" / f"{i}.png", crop)
-        m = crop_affine(frames.gps[i], float(frames.imu_heading[i]), config.raster_size, config.raster_resolution,
-                        raster_origin, config.raster_resolution)
-        plan_img = cv2.warpAffine(raster, m, (config.raster_size, config.raster_size),
-                                  flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+        plan_img = raster_crop(raster, raster_origin, frames.gps[i], float(frames.imu_heading[i]), config)
         save_indexed_png(out / "routed" / f"{i}.png", plan_img, RASTER_COLOURS)
+
+
+def raster_crop(raster: np.ndarray, origin: np.ndarray, gps: np.ndarray, imu_heading: float,
+                config: SampleConfig) -> np.ndarray:
+    """The baseline's plan input (R, R) labels: a map's route raster (``route_raster``) cut at the GPS position
+    and turned by the IMU heading, as the car would."""
+    m = crop_affine(gps, imu_heading, config.raster_size, config.raster_resolution, origin, config.raster_resolution)
+    return cv2.warpAffine(raster, m, (config.raster_size, config.raster_size),
+                          flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
 
 
 def route_heading(nodes: np.ndarray, nodes_s: np.ndarray, k: int, s_ego: float) -> float:
