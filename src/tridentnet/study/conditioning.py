@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from tridentnet.data.config import LoaderConfig
-from tridentnet.data.dataset import SplitCache, TrajectoryDataset
+from tridentnet.data.dataset import Batch, SplitCache, TrajectoryDataset
 from tridentnet.data.layout import find_splits
 from tridentnet.data.plan import plan_features, plan_from_graph
 from tridentnet.errors import TridentError
@@ -44,8 +44,10 @@ from tridentnet.osm.planner import Route
 
 NEAR_M, REACH_M = 2.0, 20.0  # the junction is this far ahead: the trajectory's end is >= 10 m into a branch
 BRANCH_M = 120.0  # a re-routed plan follows its branch this far (beyond the plan's 20 nodes x 5 m)
-PROBE_M = 15.0  # a branch's direction: from the junction to its point this far along
+MIN_BRANCH_M = 30.0  # a branch that ends (a dead end, the map's edge) sooner is no way on for a 30 m trajectory
+PROBE_M = 25.0  # a branch's direction: from the junction to its point this far along
 TURN_DEG = 30.0  # a branch turning more than this from the way in is a left or right turn, else straight
+UTURN_DEG = 135.0  # ... and one turning more than this is a U-turn (across a divided road's median): left out
 MANEUVERS = ("left", "straight", "right")
 
 
@@ -66,6 +68,7 @@ class Case:
     gps: np.ndarray  # (2,) map frame
     s: float  # the ego's arc position along the route (tracked as the generator did)
     imu_heading: float
+    ahead_m: float  # metres from the ego to the junction, along the route
     branches: list[Branch]
 
 
@@ -114,8 +117,9 @@ def _route(road_map: RoadMap, nodes: list[int]) -> Route:
 
 
 def branches(road_map: RoadMap, route: Route, k: int) -> list[Branch]:
-    """Every branch a car arriving at route node k (a junction) may legally take but back, labelled by its
-    turn; the route's own first. Empty where fewer than two branches are open."""
+    """Every branch a car arriving at route node k (a junction) may legally take but back or round (a U-turn),
+    at least MIN_BRANCH_M long, labelled by its turn; the route's own first. Empty where fewer than two are
+    open."""
     junction, before = route.nodes[k], route.nodes[k - 1]
     way_in = road_map.xy[junction] - _point_along(route.xy[k::-1], PROBE_M)
     own = route.nodes[k + 1] if k + 1 < len(route.nodes) else None
@@ -126,7 +130,11 @@ def branches(road_map: RoadMap, route: Route, k: int) -> list[Branch]:
         tail = route.nodes[k + 1:] if first == own else continuation(road_map, junction, first, BRANCH_M)
         whole = _route(road_map, route.nodes[:k + 1] + tail)
         beyond = whole.xy[k:]
+        if first != own and float(np.linalg.norm(np.diff(beyond, axis=0), axis=1).sum()) < MIN_BRANCH_M:
+            continue
         turn = math.degrees(_wrap(_angle(_point_along(beyond, PROBE_M) - beyond[0]) - _angle(way_in)))
+        if first != own and abs(turn) > UTURN_DEG:
+            continue
         maneuver = "left" if turn > TURN_DEG else "right" if turn < -TURN_DEG else "straight"
         found.append(Branch(maneuver, whole, beyond, first == own))
     found.sort(key=lambda b: not b.original)
@@ -175,7 +183,8 @@ def find_cases(road_map: RoadMap, data: Path, cache: SplitCache, split: str, con
             xy, _ = plan_from_graph(plan.graph(gps[i], float(s_all[i]), config), loader.traversed, loader.planned,
                                     "ego")
             mismatched += int(not np.allclose(xy, cache.arrays["plan_xy"][row], atol=1e-3))
-            cases.append(Case(row, seg, gps[i], float(s_all[i]), float(graphs[i]["imu_heading"]), found))
+            cases.append(Case(row, seg, gps[i], float(s_all[i]), float(graphs[i]["imu_heading"]),
+                              float(node_s[ahead[0]] - s_all[i]), found))
     return cases, mismatched
 
 
@@ -194,33 +203,43 @@ class RasterPlans:
         return np.ascontiguousarray(RASTER_COLOURS[labels].transpose(2, 0, 1))
 
 
-def conditioning(generator: Callable[[dict[str, torch.Tensor]], Generation], dataset: TrajectoryDataset,
-                 road_map: RoadMap, cases: list[Case], config: SampleConfig, loader: LoaderConfig,
-                 rasters: RasterPlans | None, batch_size: int = 64) -> dict[str, Any]:
+def plan_batch(dataset: TrajectoryDataset, road_map: RoadMap, chunk: list[tuple[Case, Branch]],
+               config: SampleConfig, loader: LoaderConfig, rasters: RasterPlans | None) -> tuple[Batch, int]:
+    """The test rows of ``chunk``, each with its branch's plan (and plan raster) in place of its own; and how
+    many original branches' rebuilt rasters differ from the stored ones (0 when made by this code)."""
+    batch = dataset.__getitems__([c.row for c, _ in chunk])
+    xy, flags, raster = [], [], []
+    for case, branch in chunk:
+        plan = RoutePlan.along(road_map, branch.route, config.max_node_spacing)
+        x, f = plan_from_graph(plan.graph(case.gps, case.s, config), loader.traversed, loader.planned, "ego")
+        xy.append(x)
+        flags.append(f)
+        if rasters is not None:
+            raster.append(rasters(branch.route, case.gps, case.imu_heading))
+    batch["plan_xy"], batch["plan_flags"] = torch.from_numpy(np.stack(xy)), torch.from_numpy(np.stack(flags))
+    batch["plan"] = plan_features(batch["plan_xy"], batch["plan_flags"], dataset.variant)
+    mismatched = 0
+    if rasters is not None:
+        stored = batch["raster"].numpy()
+        mismatched = sum(int(not np.array_equal(r, stored[j]))
+                         for j, (r, (_, b)) in enumerate(zip(raster, chunk, strict=True)) if b.original)
+        batch["raster"] = torch.from_numpy(np.stack(raster))
+    return batch, mismatched
+
+
+def conditioning(generator: Callable[[Batch], Generation], dataset: TrajectoryDataset, road_map: RoadMap,
+                 cases: list[Case], config: SampleConfig, loader: LoaderConfig, rasters: RasterPlans | None,
+                 batch_size: int = 64) -> dict[str, Any]:
     """Every case under every branch's plan: which branch each trajectory takes (the model's, following the
     commanded plan, and the ground truth under the route driven)."""
     queries = [(c, b) for c in cases for b in c.branches]
     taken: dict[str, list[int]] = {"model": [], "follow the plan": []}
     truth: list[int] = []
-    mismatched = 0  # original branches whose rebuilt raster differs from the stored one
+    mismatched = 0
     for start in range(0, len(queries), batch_size):
         chunk = queries[start:start + batch_size]
-        batch = dataset.__getitems__([c.row for c, _ in chunk])
-        xy, flags, raster = [], [], []
-        for case, branch in chunk:
-            plan = RoutePlan.along(road_map, branch.route, config.max_node_spacing)
-            x, f = plan_from_graph(plan.graph(case.gps, case.s, config), loader.traversed, loader.planned, "ego")
-            xy.append(x)
-            flags.append(f)
-            if rasters is not None:
-                raster.append(rasters(branch.route, case.gps, case.imu_heading))
-        batch["plan_xy"], batch["plan_flags"] = torch.from_numpy(np.stack(xy)), torch.from_numpy(np.stack(flags))
-        batch["plan"] = plan_features(batch["plan_xy"], batch["plan_flags"], dataset.variant)
-        if rasters is not None:
-            stored = batch["raster"].numpy()
-            mismatched += sum(int(not np.array_equal(r, stored[j])) for j, (r, (_, b)) in enumerate(
-                zip(raster, chunk, strict=True)) if b.original)
-            batch["raster"] = torch.from_numpy(np.stack(raster))
+        batch, bad = plan_batch(dataset, road_map, chunk, config, loader, rasters)
+        mismatched += bad
         with torch.inference_mode():
             ends = {"model": generator(batch).trajectory[:, -1],
                     "follow the plan": follow_plan(batch["plan_xy"], batch["plan_flags"], loader.traversed,
