@@ -45,24 +45,43 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     monkeypatch.setattr(experiment, "_spec", small)
     town = tmp_path / "town.osm"
     write_town(town, TownConfig(blocks_x=4, blocks_y=4, seed=1))
-    args = ["experiment", "paper", "--out", str(tmp_path / "study"), "--quick", "--seeds", "1",
-            "--only", "table2-intersection", "--map", str(town)]
+    study = tmp_path / "study"
+    args = ["experiment", "paper", "--out", str(study), "--quick", "--seeds", "1", "--map", str(town)]
     assert main(args) == 0
     err = capsys.readouterr().err
-    assert "[2/2 done] table2-intersection stpf seed 0: trained" in err
-    table = (tmp_path / "study" / "paper.md").read_text()
+    assert "[6/10 done] table2-intersection stpf seed 0: trained" in err
+    assert "[10/10 done] ablations stpf-gps-course seed 0: trained" in err
+    table = (study / "paper.md").read_text()
     for row in ("| TridentNet (raster) | 1 |", "| TridentNetV2-STPF | 1 |", "| *paper* | | *1.511*",
                 "| ground truth | 1 | 0.000", "| follow the plan | 1 |", "selection `prior`", "selection `drivable`",
                 "# table2-intersection.yaml", "### Table 3", "| TridentNetV2-STPF | 11,482,193 |",
                 "| TridentNet (raster) | 16,771,837 |", "31.5 % fewer parameters (the paper: 31 %)"):
         assert row in table
-    table3 = json.loads((tmp_path / "study" / "paper.json").read_text())["table3"]
+    paper = json.loads((study / "paper.json").read_text())
+    table3 = paper["table3"]
     assert table3["TridentNetV2-STPF"]["batch1_ms"] > 0 and "threads" in table3["device"]
-    runs = tmp_path / "study" / "runs" / "intersection-quick"
+    report = (study / "REPORT.md").read_text()  # every part of the report, from runs of every kind
+    for part in ("## What simulated data changes", "| TridentNetV2-PF | 1 |", "| TridentNetV2-STCPF | 1 |",
+                 "| oracle: the truth re-driven | 1 |", "| follow the commanded plan |", "![Figure 4](figure4.png)",
+                 "![Figure 5](figure5.png)", "| tridentnet-true-heading | 1 |", "| stpf-plan-only | 1 |",
+                 "| stpf-map-only | 1 |", "| stpf-gps-course | 1 |", "| base: stpf | 1 |", "## The paper's claims",
+                 "# ablations.yaml", "The raster baseline fails DAC because of IMU heading drift"):
+        assert part in report, part
+    assert (study / "figure4.png").stat().st_size > 1000 and (study / "figure5.png").stat().st_size > 1000
+    assert len(paper["claims"]) == 13 and {c["verdict"] for c in paper["claims"]} <= {
+        "holds", "does not hold", "cannot tell here"}
+    conditioning = paper["analyses"]["table2-intersection"]["stpf"][0]["conditioning"]
+    assert conditioning["raster_mismatched"] == 0 and conditioning["queries"] > conditioning["samples"] > 0
+    assert conditioning["ground truth"]["as driven"]["rate"] == 1.0  # the truth ends on the branch it drove
+    oracle = json.loads((study / "oracle-intersection-quick.json").read_text())
+    assert 0 < oracle["row"]["ade_full"] < 0.5  # the same drives but for a 0.2 m lateral wander
+    runs = study / "runs" / "intersection-quick"
     stamp = json.loads((runs / "stpf-seed0.json").read_text())
     assert stamp["train"]["variant"] == "stpf" and len(stamp["data_sha256"]) == 64
+    del stamp["train"]["inputs"]  # a run stamped before `inputs` existed is the same run
+    (runs / "stpf-seed0.json").write_text(json.dumps(stamp))
     assert main(args) == 0  # again: every run reused, nothing trained
-    assert capsys.readouterr().err.count(": reused") == 2
+    assert capsys.readouterr().err.count(": reused") == 10
     stamp["train"]["trainer"]["seed"] = 7  # a run folder made by another config is never trained over
     (runs / "stpf-seed0.json").write_text(json.dumps(stamp))
     assert main(args) == 2

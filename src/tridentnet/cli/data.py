@@ -174,6 +174,7 @@ def cmd_generate(*, out: str, map: str = "helsinki", preset: Preset = "nominal",
                  samples: SampleCount | None = None, seed: Seed = 0,
                  sample_every: SampleEvery = 1, train_samples: SampleCount | None = None,
                  warps: Warps = 0, workers: Workers = 0, recordings: str | None = None,
+                 raster_heading: Literal["imu", "true"] = "imu", plan_heading: Literal["route", "course"] = "route",
                  force: bool = False) -> None:
     """
     Args:
@@ -190,6 +191,10 @@ def cmd_generate(*, out: str, map: str = "helsinki", preset: Preset = "nominal",
         recordings: also write every drive on the map as it is as its car would have recorded it, into this
             new folder: <split>/<segment>/ a ROS 2 bag (MCAP: NavSatFix, Imu, Odometry in the map's UTM zone)
             and <split>/<segment>.csv
+        raster_heading: the baseline's plan raster turned by the drifting IMU's heading (the paper's) or the true
+            one (an ablation)
+        plan_heading: the plan graph turned by the route's heading at its matched waypoint (the paper's) or by
+            the GPS course (an ablation)
         force: replace a dataset tridentnet wrote there before
     """
     from tridentnet.generate.generator import generate, preset_config
@@ -198,7 +203,7 @@ def cmd_generate(*, out: str, map: str = "helsinki", preset: Preset = "nominal",
     target = Path(out)
     if target.exists() and not target.is_dir():
         raise TridentError(f"{shown(target)}: is a file; choose a folder")
-    config = preset_config(preset, samples, seed, sample_every, warps, train_samples)
+    config = preset_config(preset, samples, seed, sample_every, warps, train_samples, raster_heading, plan_heading)
     map_path = resolve_map(map)
     record = Path(recordings) if recordings else None
     if record is not None and record.exists() and not (record.is_dir() and is_empty_folder(record)):

@@ -1,7 +1,9 @@
-"""``tridentnet experiment paper``: the paper's study (Tables 1 and 2) from its committed experiment files.
+"""``tridentnet experiment paper``: the paper's study (Tables 1-3, Figures 4-5, plan conditioning, the oracle floor,
+the ablations and the paper's claims) from its committed experiment files.
 
-The files are in ``tridentnet/experiments/``: ``data.yaml`` (the data sets, as ``generate``'s options) and one file
-per table (its data set, its models, the train config every run shares, and the paper's numbers). Every run is
+The files are in ``tridentnet/experiments/``: ``data.yaml`` (the data sets, as ``generate``'s options), one file
+per table (its data set, its models, the train config every run shares, and the paper's numbers) and
+``ablations.yaml`` (each ablation and the table-2 run it is compared with). Every run is
 ``tridentnet train`` on a resolved config; its identity (the whole config and the data's fingerprint) is saved
 beside its folder, so a run whose identity matches is reused or resumed from ``last.ckpt``, never retrained, and
 a folder made by another config is refused. The study can so be carried on over days, a command at a time.
@@ -13,6 +15,7 @@ import hashlib
 import json
 import sys
 import tempfile
+import time
 from importlib.resources import files
 from pathlib import Path
 from typing import Any
@@ -22,12 +25,15 @@ import yaml
 from tridentnet.cli import command, resolve, run_resolved
 from tridentnet.cli.types import Seeds
 from tridentnet.errors import TridentError
-from tridentnet.files import read_json, write_json, write_text
+from tridentnet.files import read_json, write_json
 
 PAPER_FILES = ("table1-nominal", "table2-intersection")
-COLUMNS = ("ade_full", "ade_half", "fde", "mde", "dac_full", "dac_half")
+ABLATIONS = "ablations"
+STUDY_FILES = (*PAPER_FILES, ABLATIONS)
 SELECTIONS = ("prior", "drivable")  # the paper's arg-max, and ours
-REFERENCE_ROWS = ("ground truth", "follow the plan", "constant velocity")
+# train-config keys a later version added, with the value that does what the older code did: a saved identity
+# without the key is the same run when the key has that value
+ADDED_LATER: dict[tuple[str, ...], Any] = {("train", "inputs"): "both"}
 # the paper's Table 3: parameters and average inference time (its machine, not named there)
 PAPER_TABLE3 = {"TridentNetV2-STPF": ("11.5M", "6.18 ms"), "TridentNet (raster)": ("16.8M", "6.22 ms")}
 
@@ -47,20 +53,24 @@ def _merge(base: dict[str, Any], more: dict[str, Any]) -> dict[str, Any]:
 def _data(out: Path, name: str, sets: dict[str, Any], quick: bool, map_: str | None) -> Path:
     """The data set ``name`` under OUT/data, generated once: an existing one is reused if its generator config is
     the one asked for, refused otherwise."""
-    from dataclasses import asdict
-
     from tridentnet.cli.data import cmd_generate
-    from tridentnet.generate.generator import preset_config
+    from tridentnet.config import from_dict
+    from tridentnet.generate.generator import GeneratorConfig, preset_config
 
     options = _merge(sets[name], sets["quick"]["data"] if quick else {})
     if map_:
         options["map"] = map_
     config = preset_config(options["preset"], options.get("samples"), options["seed"], options["sample_every"],
-                           options["warps"], options.get("train_samples"))
+                           options["warps"], options.get("train_samples"), options.get("raster_heading", "imu"),
+                           options.get("plan_heading", "route"))
     folder = out / "data" / (f"{name}-quick" if quick else name)
     if (folder / "meta.json").is_file():
         recorded = read_json(folder / "meta.json", "meta.json").get("generator", {}).get("config")
-        if recorded != json.loads(json.dumps(asdict(config))):
+        try:  # as a config: a field added since is its default, which is what the older generator did
+            same = from_dict(GeneratorConfig, recorded, "generator.config") == config
+        except TridentError:
+            same = False
+        if not same:
             raise TridentError(f"{folder}: a data set of another generator config; move it away (nothing removed)")
         return folder
     print(f"experiment: generating {folder} ({options})", file=sys.stderr, flush=True)
@@ -76,9 +86,22 @@ def _identity(values: dict[str, Any], data: Path) -> dict[str, Any]:
     return {"train": config, "data_sha256": hashlib.sha256((data / "meta.json").read_bytes()).hexdigest()}
 
 
+def _same_identity(saved: dict[str, Any], now: dict[str, Any]) -> bool:
+    """The saved identity is this run's: equal, but for keys added since (ADDED_LATER) at their old value."""
+    now = json.loads(json.dumps(now))
+    for path, value in ADDED_LATER.items():
+        here, there = now, saved
+        for key in path[:-1]:
+            here, there = here.get(key, {}), there.get(key, {})
+        if path[-1] not in there and here.get(path[-1]) == value:
+            here.pop(path[-1], None)
+    return bool(saved == now)
+
+
 def _train_values(spec: dict[str, Any], model: dict[str, Any], seed: int, data: Path, run: Path,
                   cache: Path, quick: dict[str, Any]) -> dict[str, Any]:
     """The run's train config resolved by the train command itself (recipe defaults, then this config)."""
+    model = {k: v for k, v in model.items() if k != "data"}  # a model's own data set is the study's to choose
     config = _merge(_merge(_merge(spec["train"], model), quick), {"trainer": {"seed": seed}})
     config.update(data=str(data), out=str(run), cache_dir=str(cache))
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
@@ -97,7 +120,7 @@ def _run(values: dict[str, Any], run: Path, data: Path, cache: Path) -> str:
     stamp = run.with_name(run.name + ".json")
     identity = _identity(values, data)
     if stamp.is_file():
-        if read_json(stamp, "run identity") != json.loads(json.dumps(identity)):
+        if not _same_identity(read_json(stamp, "run identity"), identity):
             raise TridentError(f"{run}: made by another config or data (see {stamp.name}); move both away to run "
                                "it again (nothing removed)")
     elif run.exists():
@@ -112,7 +135,9 @@ def _run(values: dict[str, Any], run: Path, data: Path, cache: Path) -> str:
     if not (run / "summary.json").is_file():
         last = run / "checkpoints" / "last.ckpt"
         state = "resumed" if last.is_file() else "trained"
+        began = time.perf_counter()
         run_resolved(cmd_train, {**values, "resume": str(last) if last.is_file() else None})
+        _add_wall(run, "train_s", time.perf_counter() - began)
     for selection, report in zip(SELECTIONS, reports, strict=True):
         if not report.is_file():
             result = evaluate(run / "checkpoints" / "best.ckpt", data, cache_dir=cache, selection=selection)
@@ -120,54 +145,30 @@ def _run(values: dict[str, Any], run: Path, data: Path, cache: Path) -> str:
     return state
 
 
-def _cell(values: dict[str, Any] | None, ci: list[list[float]] | None) -> str:
-    if values is None:
-        return "-"
-    text = f"{values['mean']:.3f}" + (f" ± {values['std']:.3f}" if values["std"] is not None else "")
-    if ci:
-        text += f" [{sum(c[0] for c in ci) / len(ci):.2f}, {sum(c[1] for c in ci) / len(ci):.2f}]"
-    return text
+WALL_FILE = "wall.json"
 
 
-def _table(title: str, spec: dict[str, Any], reports: dict[str, list[dict[str, Any]]], selection: str) -> str:
-    """One Markdown table: each model mean ± sd over seeds [mean drive-level 95 % interval], the reference rows,
-    and the paper's number under each model's row."""
-    from tridentnet.training.evaluate import aggregate
-
-    lines = [f"### {title}: selection `{selection}`", "",
-             "| method | runs | " + " | ".join(c.upper() for c in COLUMNS) + " |", "|---|---|" + "---|" * len(COLUMNS)]
-    first: list[dict[str, Any]] = []
-    for runs in reports.values():
-        if not runs:
-            continue
-        first = first or runs
-        summary = aggregate(runs)
-        name = next(iter(summary))
-        row = [_cell(summary[name].get(c), [r["results"][name]["ci95"][c] for r in runs
-                                            if c in r["results"][name].get("ci95", {})]) for c in COLUMNS]
-        lines.append(f"| {name} | {len(runs)} | " + " | ".join(row) + " |")
-        paper = spec.get("paper", {}).get(name)
-        if paper:
-            lines.append("| *paper* | | " + " | ".join(f"*{paper[c]:.3f}*" for c in COLUMNS) + " |")
-    if first:
-        summary = aggregate(first)
-        for name in REFERENCE_ROWS:
-            lines.append(f"| {name} | {len(first)} | " + " | ".join(_cell(summary[name].get(c), None)
-                                                                    for c in COLUMNS) + " |")
-    return "\n".join(lines)
+def _add_wall(run: Path, key: str, seconds: float) -> None:
+    """Add this invocation's seconds to the run's recorded wall time (runs made before it was kept have none)."""
+    path = run / WALL_FILE
+    wall = read_json(path, "wall time") if path.is_file() else {}
+    wall[key] = round(wall.get(key, 0.0) + seconds, 1)
+    write_json(path, wall, force=True)
 
 
-def _table3(quick: bool) -> dict[str, Any]:
-    """Table 3 measured here by the bench's own timing (``runtime.bench.bench_models``), beside the paper's."""
-    import time
-
+def _table3(root: Path, quick: bool) -> dict[str, Any]:
+    """Table 3 measured here by the bench's own timing (``runtime.bench.bench_models``), beside the paper's; kept
+    in OUT/table3.json and measured again only on another machine (or when that file is removed)."""
     import torch
 
     from tridentnet.devices import cpu_identity
     from tridentnet.runtime.bench import bench_models
 
-    measured = bench_models(quick, torch.device("cpu"))
     device = f"{cpu_identity()['model']}, {torch.get_num_threads()} threads, torch {torch.__version__}"
+    kept = root / "table3.json"
+    if kept.is_file() and read_json(kept, "Table 3").get("measured", {}).get("device") == device:
+        return read_json(kept, "Table 3")
+    measured = bench_models(quick, torch.device("cpu"))
     lines = [f"### Table 3: size and batch-1 inference ({device}, {time.strftime('%Y-%m-%d')})", "",
              "| model | parameters | batch-1 generate, eager fp32 (median) | paper: parameters | paper: inference |",
              "|---|---|---|---|---|"]
@@ -177,7 +178,65 @@ def _table3(quick: bool) -> dict[str, Any]:
     reduction = 1 - measured["TridentNetV2-STPF"]["parameters"] / measured["TridentNet (raster)"]["parameters"]
     lines += ["", f"The graph plan's model has {100 * reduction:.1f} % fewer parameters (the paper: 31 %). The "
               "fastest path on this CPU is in `tridentnet bench` (results/bench.md)."]
-    return {"markdown": "\n".join(lines), "measured": {"device": device, **measured}}
+    result = {"markdown": "\n".join(lines), "measured": {"device": device, **measured}}
+    write_json(kept, result, force=True, what="Table 3")
+    return result
+
+
+def _analysis(run: Path, data: Path, cache: Path, map_: str | None) -> dict[str, Any]:
+    """The run's analyses under the paper's selection (the worst waypoint's place; plan conditioning on an
+    intersection set), made once and kept in RUN/analysis.json."""
+    from tridentnet.study.analyses import analyse, data_map, open_run
+
+    path = run / "analysis.json"
+    if path.is_file():
+        return read_json(path, "the run's analysis")
+    road_map, sample, margin = data_map(data, map_)
+    result = analyse(open_run(run / "checkpoints" / "best.ckpt", data, cache), data, road_map, sample, margin)
+    write_json(path, result, what="the run's analysis")
+    return result
+
+
+def _oracle(root: Path, data: Path, cache: Path, map_: str | None) -> dict[str, Any]:
+    """The oracle floor of a data set's test split (``study.oracle``), made once: OUT/oracle-<data>.json."""
+    from tridentnet.data.config import LoaderConfig
+    from tridentnet.data.dataset import open_split
+    from tridentnet.maps import resolve_map
+    from tridentnet.study.oracle import oracle
+
+    path = root / f"oracle-{data.name}.json"
+    if path.is_file():
+        return read_json(path, "the oracle floor")
+    loader = LoaderConfig()
+    result = oracle(data, resolve_map(map_ or "helsinki"), open_split(data, "test", loader, cache), loader)
+    write_json(path, result, what="the oracle floor")
+    return result
+
+
+def _figures(root: Path, table: str, data: Path, runs: dict[str, Path], cache: Path,
+             map_: str | None) -> dict[str, Any]:
+    """Figures 4 and 5 from the seed-0 runs of one table (Figure 5: its STPF run), as OUT/figure4.png and
+    OUT/figure5.png, and what they show."""
+    from tridentnet.study.analyses import data_map, figure4, figure5, open_run
+
+    checkpoints = {name: path / "checkpoints" / "best.ckpt" for name, path in runs.items()}
+    made_from = {name: [str(c), c.stat().st_size, c.stat().st_mtime_ns] for name, c in checkpoints.items()}
+    kept = root / "figures.json"  # the figures of these very checkpoints are drawn already
+    if kept.is_file() and read_json(kept, "the figures").get("made_from") == made_from:
+        return read_json(kept, "the figures")
+    opened = {name: open_run(c, data, cache) for name, c in checkpoints.items()}
+    shown: dict[str, Any] = {"table": table, "made_from": made_from}
+    image, shown["figure4"] = figure4(opened)
+    if image is not None:
+        image.save(root / "figure4.png", optimize=True)
+    stpf = next((o for name, o in opened.items() if name == "TridentNetV2-STPF"), None)
+    if stpf is not None:
+        road_map, sample, _ = data_map(data, map_)
+        image, shown["figure5"] = figure5(stpf, data, road_map, sample)
+        if image is not None:
+            image.save(root / "figure5.png", optimize=True)
+    write_json(kept, shown, force=True, what="the figures")
+    return shown
 
 
 @command()
@@ -185,49 +244,58 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
                          only: list[str] | None = None, map: str | None = None) -> None:
     """
     Args:
-        out: the study's folder: data/, runs/ and the tables (paper.md, paper.json)
-        seeds: seeds per model (0 .. seeds - 1)
+        out: the study's folder: data/, runs/, the tables (paper.md, paper.json), REPORT.md and the figures
+        seeds: seeds per model of Tables 1 and 2 (0 .. seeds - 1); the ablations have their file's
         quick: a few hundred samples and a few steps per run: tries the whole pipeline in minutes (no numbers
             to keep)
-        only: these tables only (table1-nominal, table2-intersection)
+        only: these experiment files only (table1-nominal, table2-intersection, ablations)
         map: generate the data sets from this OSM file instead of the embedded Helsinki map
     """
+    from tridentnet.study.claims import write_report
+
+    began = time.perf_counter()
     root = Path(out)
     sets = _spec("data")
     quick_train = sets["quick"]["train"] if quick else {}
-    names = list(only or PAPER_FILES)
+    names = list(only or STUDY_FILES)
     for name in names:
-        if name not in PAPER_FILES:
-            raise TridentError(f"--only {name}: choose among {', '.join(PAPER_FILES)}")
+        if name not in STUDY_FILES:
+            raise TridentError(f"--only {name}: choose among {', '.join(STUDY_FILES)}")
     specs = {name: _spec(name) for name in names}
-    jobs = [(name, label, seed) for name in names for label in specs[name]["models"] for seed in range(seeds)]
+    jobs = [(name, label, seed) for name in names for label in specs[name]["models"]
+            for seed in range(1 if quick else specs[name].get("seeds", seeds))]
     cache = root / "cache"
     reports: dict[str, dict[str, dict[str, list[dict[str, Any]]]]] = {
         name: {s: {label: [] for label in specs[name]["models"]} for s in SELECTIONS} for name in names}
+    analyses: dict[str, dict[str, list[dict[str, Any]]]] = {name: {label: [] for label in specs[name]["models"]}
+                                                            for name in names}
+    folders: dict[tuple[str, str, int], tuple[Path, Path]] = {}
     for i, (name, label, seed) in enumerate(jobs):
         spec = specs[name]
-        data = _data(root, spec["data"], sets, quick, map)
+        model = spec["models"][label]
+        data = _data(root, model.get("data", spec["data"]), sets, quick, map)
         run = root / "runs" / data.name / f"{label}-seed{seed}"
         print(f"experiment [{i}/{len(jobs)} done] {name} {label} seed {seed}: {run}", file=sys.stderr, flush=True)
-        values = _train_values(spec, spec["models"][label], seed, data, run, cache, quick_train)
+        values = _train_values(spec, model, seed, data, run, cache, quick_train)
         state = _run(values, run, data, cache)
+        analyses[name][label].append(_analysis(run, data, cache, map))
         print(f"experiment [{i + 1}/{len(jobs)} done] {name} {label} seed {seed}: {state}", file=sys.stderr,
               flush=True)
+        folders[(name, label, seed)] = (run, data)
         for selection in SELECTIONS:
             reports[name][selection][label].append(read_json(run / f"eval-{selection}.json", "evaluation report"))
-    note = " (--quick: not numbers to keep)" if quick else ""
-    sections = ["# The paper's study", "",
-                f"{seeds} seed(s) per model{note}; each cell: mean ± standard deviation over seeds [the mean of the "
-                "drive-level 95 % intervals]. Helsinki has traffic signals and crossings but no stop signs: STPF's "
-                "stop/signal code carries signals only. The experiment files, as run:", ""]
-    for name in names:
-        sections += [f"```yaml\n# {name}.yaml\n{yaml.safe_dump(specs[name], sort_keys=False)}```", ""]
-        for selection in SELECTIONS:
-            sections += [_table(name, specs[name], reports[name][selection], selection), ""]
-    table3 = _table3(quick)
-    sections += [table3["markdown"], ""]
-    write_text(root / "paper.md", "\n".join(sections), force=True, what="the study's tables")
-    write_json(root / "paper.json", {"seeds": seeds, "quick": quick, "experiments": specs, "reports": {
-        name: {s: {label: [r["results"] for r in runs] for label, runs in by.items()} for s, by in sel.items()}
-        for name, sel in reports.items()}, "table3": table3["measured"]}, force=True, allow_nan=True)
-    print(f"wrote {root / 'paper.md'} and {root / 'paper.json'}")
+    oracles = {name: _oracle(root, _data(root, specs[name]["data"], sets, quick, map), cache, map)
+               for name in names if name in PAPER_FILES}
+    figure_table = next((n for n in PAPER_FILES if n in names), None)
+    figures: dict[str, Any] = {}
+    if figure_table is not None:
+        runs = {}
+        for label in ("tridentnet", "stpf"):  # each drawn under its model's name
+            if label in specs[figure_table]["models"]:
+                first = reports[figure_table]["prior"][label][0]
+                runs[next(iter(first["results"]))] = folders[(figure_table, label, 0)][0]
+        figures = _figures(root, figure_table, folders[(figure_table, "stpf", 0)][1], runs, cache, map)
+    table3 = _table3(root, quick)
+    write_report(root, specs, reports, analyses, oracles, figures, table3, seeds=seeds, quick=quick,
+                 wall_s=time.perf_counter() - began, folders=folders)
+    print(f"wrote {root / 'REPORT.md'}, {root / 'paper.md'} and {root / 'paper.json'}")

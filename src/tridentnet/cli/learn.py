@@ -18,6 +18,7 @@ from tridentnet.models.config import (
     ConvEncoderConfig,
     CVAEConfig,
     GraphEncoderConfig,
+    Inputs,
     LossConfig,
     ModelConfig,
     ModelName,
@@ -106,7 +107,7 @@ def cmd_train(*, data: str, out: str | None = None, recipe: RecipeName = "defaul
               optim: OptimConfig = OptimConfig(), augment: AugmentConfig = AugmentConfig(),
               loss: LossConfig = LossConfig(), cvae: CVAEConfig = CVAEConfig(),
               graph: GraphEncoderConfig = GraphEncoderConfig(), semantic: ConvEncoderConfig = ConvEncoderConfig(),
-              raster: ConvEncoderConfig = ConvEncoderConfig()) -> None:
+              raster: ConvEncoderConfig = ConvEncoderConfig(), inputs: Inputs = "both") -> None:
     """
     Args:
         data: dataset root (<split>/<segment>/graphs, semantic[, routed])
@@ -127,13 +128,15 @@ def cmd_train(*, data: str, out: str | None = None, recipe: RecipeName = "defaul
         graph: the plan graph encoder
         semantic: the semantic crop's conv encoder
         raster: the rasterized plan's conv encoder (TridentNet)
+        inputs: what the network reads: both (the paper's), plan (no semantic map) or map (no plan): the study's
+            ablations
     """
     parts = {"selection": selection, "semantic": semantic, "graph": graph, "raster": raster, "cvae": cvae,
              "loss": loss, "optim": optim, "augment": augment}
     start = recipe_model(recipe, ModelConfig(model=model, variant=variant))
     base = {"selection": start.selection, **_recipe_parts(recipe, model, variant)}  # what the recipe alone gives
     config = dataclasses.replace(start, selection=selection, semantic=semantic, graph=graph, raster=raster, cvae=cvae,
-                                 loss=loss, recipe=recipe_name(recipe, parts, base))
+                                 loss=loss, recipe=recipe_name(recipe, parts, base), inputs=inputs)
     default_out = f"runs/{model}-{variant}" if model == "tridentnet_v2" else f"runs/{model}"
     if resume and not out:  # a resumed run goes on in its own folder
         checkpoint = Path(resume)

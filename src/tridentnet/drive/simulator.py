@@ -37,10 +37,11 @@ class Drive:
     route_s: np.ndarray  # (N,) arc position on the path of each route node (non-decreasing)
 
 
-def lane_path(road_map: RoadMap, world: World, route: Route, config: DriveConfig,
-              rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def lane_path(road_map: RoadMap, world: World, route: Route, config: DriveConfig, rng: np.random.Generator,
+              wander_phase: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The ego's path (M, 2) in the true world, every STEP metres, and the arc position (N,) along it closest
-    to each route node."""
+    to each route node. ``wander_phase`` replaces the drive's own draw of its lateral wander's two phases (the
+    rest of the drive is the same: the phases are drawn all the same)."""
     ways = road_map.way_by_id
     centre: list[np.ndarray] = []
     offsets: list[np.ndarray] = []
@@ -68,7 +69,9 @@ def lane_path(road_map: RoadMap, world: World, route: Route, config: DriveConfig
     path = centre_pts + offset[:, None] * right
     path = gaussian_filter1d(path, config.corner_smoothing / STEP, axis=0, mode="nearest")
     s = arc_length(path)
-    wander = config.wander * np.sin(s / 40.0 + rng.uniform(0, 2 * np.pi)) * np.sin(s / 97.0 + rng.uniform(0, 6.3))
+    phase = (rng.uniform(0, 2 * np.pi), rng.uniform(0, 6.3))
+    phase = phase if wander_phase is None else wander_phase
+    wander = config.wander * np.sin(s / 40.0 + phase[0]) * np.sin(s / 97.0 + phase[1])
     t = tangents(path)
     path = path + wander[:, None] * np.stack([-t[:, 1], t[:, 0]], -1)
     dense = resample(path, STEP)
@@ -171,9 +174,12 @@ def speed_profile(road_map: RoadMap, route: Route, path: np.ndarray, s_nodes: np
     return np.maximum(v, config.min_speed), stops
 
 
-def simulate(road_map: RoadMap, world: World, route: Route, config: DriveConfig, seed: int) -> Drive:
+def simulate(road_map: RoadMap, world: World, route: Route, config: DriveConfig, seed: int,
+             wander_phase: tuple[float, float] | None = None) -> Drive:
+    """Drive ``route``; ``wander_phase``: another draw of the lateral wander's phases (``lane_path``), all
+    else as the seed makes it (the study's oracle: the same drive by a driver who wanders otherwise)."""
     rng = np.random.default_rng(seed)
-    path, s_nodes = lane_path(road_map, world, route, config, rng)
+    path, s_nodes = lane_path(road_map, world, route, config, rng, wander_phase)
     v, stops = speed_profile(road_map, route, path, s_nodes, config, rng)
     s = arc_length(path)
     # time at each path point, then frames every 1 / rate_hz; dwell frames at stops

@@ -20,3 +20,15 @@ intersection:   # IntersectionScenes-sized: 1,506 test samples
 quick:
   data: {samples: 400, train_samples: null, warps: 0}
   train: {trainer: {epochs: 1, limit_train_batches: 4, limit_val_batches: 2}}
+# the ablations' set: the intersection set's drives exactly (same seed and generator), with the two plans'
+# headings changed: the raster turned by the true heading, the plan graph by the GPS course. Each model reads
+# one of the two, so each ablation changes one thing
+intersection-headings:
+  map: helsinki
+  preset: intersection
+  sample_every: 8
+  warps: 3
+  train_samples: 11696
+  seed: 0
+  raster_heading: "true"
+  plan_heading: course

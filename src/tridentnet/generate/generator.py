@@ -14,7 +14,7 @@ import shutil
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -24,7 +24,7 @@ from tridentnet.data.layout import find_segments
 from tridentnet.data.meta import INCOMPLETE_MARK, Conventions
 from tridentnet.data.scan import scan_segments
 from tridentnet.drive.config import DriveConfig
-from tridentnet.drive.simulator import simulate, tightest_radius_ahead
+from tridentnet.drive.simulator import Drive, simulate, tightest_radius_ahead
 from tridentnet.errors import TridentError
 from tridentnet.files import is_empty_folder, pool_worker_init
 from tridentnet.generate.presets import PRESETS, Preset  # noqa: F401  (re-exported)
@@ -77,9 +77,11 @@ def dataset_geometry(config: GeneratorConfig) -> Geometry:
 
 
 def preset_config(preset: str, samples: int | None = None, seed: int = 0, sample_every: int = 1,
-                  warps: int = 0, train_samples: int | None = None) -> GeneratorConfig:
+                  warps: int = 0, train_samples: int | None = None, raster_heading: Literal["imu", "true"] = "imu",
+                  plan_heading: Literal["route", "course"] = "route") -> GeneratorConfig:
     """The preset's config. ``train_samples`` replaces the training split's size alone: the test split and the
-    line between the regions stay where the preset (or ``samples``) puts them."""
+    line between the regions stay where the preset (or ``samples``) puts them. ``raster_heading`` and
+    ``plan_heading``: the two plans' headings (``SampleConfig``; the study's ablations)."""
     if preset not in PRESETS:
         raise TridentError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
     train, test = PRESETS[preset]
@@ -97,9 +99,14 @@ def preset_config(preset: str, samples: int | None = None, seed: int = 0, sample
         if train_samples < 1:
             raise TridentError("--train-samples must be at least 1")
         fraction, train = train / (train + test), train_samples
+    if raster_heading not in ("imu", "true"):
+        raise TridentError(f"--raster-heading {raster_heading!r}: choose imu or true")
+    if plan_heading not in ("route", "course"):
+        raise TridentError(f"--plan-heading {plan_heading!r}: choose route or course")
+    sample = SampleConfig(raster_heading=raster_heading, plan_heading=plan_heading)
     return GeneratorConfig(preset=preset, samples={"train": train, "test": test}, seed=seed,
                            sample_every=sample_every, warps=warps, split_fraction=fraction,
-                           world=WorldConfig(seed=seed))
+                           world=WorldConfig(seed=seed), sample=sample)
 
 
 @dataclass(frozen=True)
@@ -196,8 +203,7 @@ def _generate_drive(task: tuple[str, int, str, RegionSplit]) -> tuple[int, int]:
     route = _pick_route(split, k, split_rule, state)
     if route is None:
         return k, 0
-    seed = int(np.random.SeedSequence([config.seed, SPLITS.index(split), k, 1]).generate_state(1)[0])
-    drive = simulate(state["map"], state["world"], route, config.drive, seed=seed)
+    drive = simulate(state["map"], state["world"], route, config.drive, seed=drive_seed(config, split, k))
     labels = drive_labels(state["map"], route, drive, config.sample.horizon_m)
     is_sample = np.ones(len(drive.time), bool)
     if config.preset == "intersection":
@@ -210,6 +216,31 @@ def _generate_drive(task: tuple[str, int, str, RegionSplit]) -> tuple[int, int]:
     if _STATE.get("recordings") and state["matrix"] is None:  # a warped map has no real place to record in
         _write_recording(Path(tmp + RECORDING_SUFFIX), drive, state["map"], Path(tmp).name)
     return k, len(_loader_samples(Path(tmp)))
+
+
+def drive_seed(config: GeneratorConfig, split: str, k: int) -> int:
+    """The simulator's seed of drive k of a split."""
+    return int(np.random.SeedSequence([config.seed, SPLITS.index(split), k, 1]).generate_state(1)[0])
+
+
+class Redrive:
+    """The drives of a generated data set made again, in this process: drive k's route and its simulation on
+    the map as it is (test drives), as ``generate`` made them; the study's oracle drives them once more."""
+
+    def __init__(self, map_path: str | Path, config: GeneratorConfig) -> None:
+        _STATE.update(base=read_map(map_path), config=config, variants={}, recordings=False)
+        road_map = _STATE["base"]
+        fraction = config.split_fraction or config.samples["train"] / sum(config.samples.values())
+        self.config = config
+        self.split_rule = RegionSplit.for_map(road_map, fraction, config.split_buffer_m)
+        self.state = _variant(0)
+
+    def route(self, split: str, k: int) -> Route | None:
+        return _pick_route(split, k, self.split_rule, self.state)
+
+    def drive(self, split: str, k: int, route: Route, wander_phase: tuple[float, float] | None = None) -> Drive:
+        return simulate(self.state["map"], self.state["world"], route, self.config.drive,
+                        seed=drive_seed(self.config, split, k), wander_phase=wander_phase)
 
 
 RECORDING_SUFFIX = ".recording"

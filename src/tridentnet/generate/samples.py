@@ -13,12 +13,13 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import cv2
 import numpy as np
 
 from tridentnet.drive.simulator import CLOCK_START, Drive
+from tridentnet.errors import TridentError
 from tridentnet.frames import crop_affine, map_to_ego, map_to_raster, quaternion_from_yaw
 from tridentnet.geometry import GEOMETRY
 from tridentnet.osm.ingest import FEATURE_CROSSING, FEATURE_SIGNAL, FEATURE_STOP, RoadMap
@@ -29,6 +30,7 @@ from tridentnet.world.render import World
 MATCH_WINDOW_M = 15.0  # the closest plan node is searched this far along the route from the ego
 TRACK_WINDOW_M = 30.0  # a GPS fix is projected onto the route this far along it from the last one
 AGAINST_M = 20.0  # metres a route segment pointing against the car's heading counts farther when tracking
+COURSE_BASE_M = 5.0  # the GPS course: the direction from the last fix at least this far back to this one
 ROUTE_FILE = "route.json"  # <segment>/route.json: the drive's route, OSM node ids
 RASTER_COLOURS = np.array([(0, 0, 0), (255, 255, 255), (0, 255, 0)], np.uint8)  # none, road, route (RGB)
 
@@ -50,6 +52,11 @@ class SampleConfig:
     raster_resolution: float = GEOMETRY.raster_resolution
     raster_line_px: int = 8
     horizon_m: float = GEOMETRY.horizon_m  # for the maneuver / junction labels
+    # the study's ablations of the two plans' headings: the baseline's raster turned by the drifting IMU's (the
+    # paper's) or the true heading; the plan graph turned by the route's own heading at its matched waypoint
+    # (the paper's) or by the GPS course (``gps_course``)
+    raster_heading: Literal["imu", "true"] = "imu"
+    plan_heading: Literal["route", "course"] = "route"
 
 
 def plan_nodes(road_map: RoadMap, route: Route, spacing: float) -> tuple[np.ndarray, list[set[str]], list[int]]:
@@ -122,8 +129,28 @@ class RoutePlan:
             last = s[i] = self.track(gps[i], float(heading[i]), last)[0]
         return s
 
-    def graph(self, gps: np.ndarray, s_ego: float, config: SampleConfig) -> dict[str, Any]:
-        return plan_graph(self.nodes, self.s, self.feats, gps, s_ego, config)
+    def graph(self, gps: np.ndarray, s_ego: float, config: SampleConfig,
+              heading: float | None = None) -> dict[str, Any]:
+        return plan_graph(self.nodes, self.s, self.feats, gps, s_ego, config, heading)
+
+
+def gps_course(gps: np.ndarray, base: float = COURSE_BASE_M) -> np.ndarray:
+    """The course (T,) rad of a drive's GPS fixes (T, 2), as a car knows it online: the direction from the latest
+    earlier fix at least ``base`` metres away to each fix (held while standing; the first such direction before
+    the car has moved that far)."""
+    course = np.full(len(gps), np.nan)
+    j = 0
+    for i in range(len(gps)):
+        while j + 1 < i and np.linalg.norm(gps[i] - gps[j + 1]) >= base:
+            j += 1  # the latest earlier fix still ``base`` away (fixes only get farther behind a moving car)
+        step = gps[i] - gps[j]
+        if np.linalg.norm(step) >= base:
+            course[i] = math.atan2(float(step[1]), float(step[0]))
+        elif i > 0:
+            course[i] = course[i - 1]
+    known = np.flatnonzero(np.isfinite(course))
+    course[:known[0] if len(known) else len(course)] = course[known[0]] if len(known) else 0.0
+    return course
 
 
 def raster_grid(road_map: RoadMap, margin: float, resolution: float) -> tuple[np.ndarray, tuple[int, int]]:
@@ -249,8 +276,15 @@ def write_frames(out: Path, road_map: RoadMap, semantic: SemanticSource, route: 
     # where along the route each frame is: its GPS fix tracked along the route, as the online generator does
     if s is None:
         s = plan.track_all(frames.gps, frames.localisation[:, 2])
+    course = gps_course(frames.gps) if config.plan_heading == "course" else None
+    if config.raster_heading == "imu":
+        raster_yaw = frames.imu_heading
+    elif frames.true_pose is None:
+        raise TridentError("raster_heading true: a recorded drive has no true heading (simulated drives only)")
+    else:
+        raster_yaw = frames.true_pose[:, 2]
     for i in range(len(frames.time)):
-        graph = plan.graph(frames.gps[i], float(s[i]), config)
+        graph = plan.graph(frames.gps[i], float(s[i]), config, None if course is None else float(course[i]))
         graph.update(_frame_record(road_map, frames, i, bool(is_sample[i]), labels[i]))
         (out / "graphs" / f"{i}.json").write_text(json.dumps(graph))
         if not is_sample[i]:
@@ -258,7 +292,7 @@ def write_frames(out: Path, road_map: RoadMap, semantic: SemanticSource, route: 
         pose = frames.crop_pose[i]
         crop = semantic.crop(pose[:2], float(pose[2]), config.crop_size)
         save_indexed_png(out / "semantic" / f"{i}.png", crop)
-        plan_img = raster_crop(raster, raster_origin, frames.gps[i], float(frames.imu_heading[i]), config)
+        plan_img = raster_crop(raster, raster_origin, frames.gps[i], float(raster_yaw[i]), config)
         save_indexed_png(out / "routed" / f"{i}.png", plan_img, RASTER_COLOURS)
 
 
@@ -286,16 +320,17 @@ def route_heading(nodes: np.ndarray, nodes_s: np.ndarray, k: int, s_ego: float) 
 
 
 def plan_graph(nodes: np.ndarray, nodes_s: np.ndarray, feats: list[set[str]], gps: np.ndarray, s_ego: float,
-                config: SampleConfig) -> dict[str, Any]:
+                config: SampleConfig, heading: float | None = None) -> dict[str, Any]:
     """The plan graph of one frame: nodes around the route waypoint closest to the GPS position, relative to it
-    and rotated by the route's orientation there. ``s_ego`` (the ego's arc position along the route, in the
-    units of ``nodes_s``) picks which stretch of the route is searched, so a route that passes a place twice is
-    matched to the right visit. The one code path of the dataset generator and the online generator."""
+    and rotated by the route's orientation there (or by ``heading``, rad, where given: the GPS course
+    ablation). ``s_ego`` (the ego's arc position along the route, in the units of ``nodes_s``) picks which
+    stretch of the route is searched, so a route that passes a place twice is matched to the right visit. The
+    one code path of the dataset generator and the online generator."""
     near = np.flatnonzero(np.abs(nodes_s - s_ego) <= MATCH_WINDOW_M)
     if len(near) == 0:
         near = np.array([int(np.argmin(np.abs(nodes_s - s_ego)))])
     closest = int(near[np.argmin(np.linalg.norm(nodes[near] - gps, axis=1))])
-    heading = route_heading(nodes, nodes_s, closest, s_ego)
+    heading = route_heading(nodes, nodes_s, closest, s_ego) if heading is None else heading
     past = list(range(max(0, closest - config.traversed + 1), closest + 1))
     future = list(range(closest + 1, min(len(nodes), closest + 1 + config.planned)))
     ids = past + future

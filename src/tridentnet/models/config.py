@@ -12,6 +12,7 @@ from tridentnet.geometry import GEOMETRY, Geometry
 ModelName = Literal["tridentnet_v2", "tridentnet"]
 Variant = Literal["pf", "stpf", "stcpf"]
 Selection = Literal["prior", "drivable"]  # ModelConfig.selection (tridentnet.models.selection)
+Inputs = Literal["both", "plan", "map"]  # what the network reads (ModelConfig.inputs)
 # the inference paths of tridentnet.models.fast: arithmetic and backend (training's precision: training.config)
 Precision = Literal["fp32", "bf16", "int8"]
 Backend = Literal["eager", "jit", "compile", "autotune", "onnx"]
@@ -176,6 +177,9 @@ class ModelConfig:
     # which mode is the trajectory (tridentnet.models.selection): "prior", the prior's arg-max (the paper), or
     # "drivable", the most likely mode that stays off sidewalk and vegetation in the crop (the default recipe)
     selection: Selection = "prior"
+    # what the network reads (the study's ablations): "both" (the paper's), "plan" (no semantic map: its
+    # embedding is zero and the encoder never runs) or "map" (no plan: the plan's embedding is zero)
+    inputs: Inputs = "both"
 
     def __post_init__(self) -> None:
         if self.model not in MODEL_NAMES:
@@ -184,6 +188,8 @@ class ModelConfig:
             raise TridentError(f"unknown variant {self.variant!r}; choose one of {', '.join(VARIANTS)}")
         if self.frame not in ("ego", "authors"):
             raise TridentError(f"unknown model frame {self.frame!r}; choose ego or authors")
+        if self.inputs not in ("both", "plan", "map"):
+            raise TridentError(f"unknown inputs {self.inputs!r}; choose both, plan or map")
         if self.selection not in SELECTIONS:
             raise TridentError(f"unknown mode selection {self.selection!r}; choose one of {', '.join(SELECTIONS)}")
         check_ranges(self)
@@ -225,4 +231,5 @@ class ModelConfig:
     @property
     def name(self) -> str:
         """Short human name: 'TridentNetV2-STPF' or 'TridentNet (raster)'."""
-        return f"TridentNetV2-{self.variant.upper()}" if self.model == "tridentnet_v2" else "TridentNet (raster)"
+        name = f"TridentNetV2-{self.variant.upper()}" if self.model == "tridentnet_v2" else "TridentNet (raster)"
+        return name + {"both": "", "plan": " (plan only)", "map": " (map only)"}[self.inputs]

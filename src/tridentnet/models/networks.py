@@ -127,10 +127,14 @@ class TrajectoryGenerator(nn.Module):
         are metres up to 30 m, which bfloat16's 8-bit mantissa would round to ~0.1 m (results/bench.md)."""
         plan = self._plan(batch)
         h_plan = self.plan_encoder(plan.to(self.plan_encoder_dtype))
-        if encoder_input is None:
+        if self.config.inputs == "plan":  # the ablation without the semantic map: nothing of it reaches the CVAE
+            h_sem = h_plan.new_zeros(h_plan.shape[0], self.config.semantic.out_dim)
+        elif encoder_input is None:
             h_sem = self.semantic_encoder(batch["semantic"])
         else:
             h_sem = self.semantic_encoder.encoder.embed(encoder_input)
+        if self.config.inputs == "map":  # the ablation without the plan
+            h_plan = torch.zeros_like(h_plan)
         with _float32(h_sem):
             return self.cvae.context(h_plan.float(), h_sem.float())
 

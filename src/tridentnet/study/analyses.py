@@ -100,10 +100,14 @@ def figure4(runs: dict[str, Opened]) -> tuple[Any, dict[str, list[int]]]:
 
 
 def figure5_case(cases: list[Case]) -> Case | None:
-    """The figure's rule: of the cases whose junction offers a left, a straight and a right branch, the one whose
-    junction is nearest 12 m ahead (the trajectory's end well into every branch)."""
-    full = [c for c in cases if set(MANEUVERS) <= {b.maneuver for b in c.branches}]
-    return min(full, key=lambda c: abs(c.ahead_m - 12.0)) if full else None
+    """The figure's rule: of the cases whose junction offers the most of left, straight and right (all three
+    where any does), the one whose junction is nearest 12 m ahead (the trajectory's end well into every
+    branch)."""
+    def kinds(case: Case) -> int:
+        return len({b.maneuver for b in case.branches})
+
+    most = max((kinds(c) for c in cases), default=0)
+    return min((c for c in cases if kinds(c) == most), key=lambda c: abs(c.ahead_m - 12.0)) if cases else None
 
 
 def figure5(opened: Opened, data: Path, road_map: RoadMap, sample: SampleConfig) -> tuple[Any, dict[str, Any]]:
@@ -114,7 +118,8 @@ def figure5(opened: Opened, data: Path, road_map: RoadMap, sample: SampleConfig)
     case = figure5_case(cases)
     if case is None:
         return None, {"case": None}
-    chunk = [(case, next(b for b in case.branches if b.maneuver == m)) for m in MANEUVERS]
+    chunk = [(case, next(b for b in case.branches if b.maneuver == m)) for m in MANEUVERS
+             if any(b.maneuver == m for b in case.branches)]
     batch, _ = plan_batch(opened.dataset, road_map, chunk, sample, loader, None)
     generation = opened.module.net.generate(batch)
     semantic = batch["semantic"][0].numpy()
@@ -125,8 +130,8 @@ def figure5(opened: Opened, data: Path, road_map: RoadMap, sample: SampleConfig)
         panels.append(panel(semantic, opened.resolution, batch["plan_xy"][j].numpy(),
                             batch["plan_flags"][j].numpy(), None, [(generation.trajectory[j].numpy(), colour)],
                             f"plan: {branch.maneuver}{own}"))
-    caption = (f"One junction {case.ahead_m:.0f} m ahead (test row {case.row}), three plans; the trajectory "
-               "generated under each")
+    caption = (f"One junction {case.ahead_m:.0f} m ahead (test row {case.row}), {len(chunk)} plans; the "
+               "trajectory generated under each")
     ends = np.round(generation.trajectory[:, -1].numpy(), 2).tolist()
     return grid([panels], caption), {"case": case.row, "ahead_m": case.ahead_m,
                                      "plans": [b.maneuver for _, b in chunk], "ends_ego": ends}

@@ -31,6 +31,7 @@ from tridentnet.generate.samples import (
     ROUTE_FILE,
     RoutePlan,
     SampleConfig,
+    gps_course,
     raster_crop,
     raster_grid,
     road_raster,
@@ -67,7 +68,8 @@ class Case:
     drive: int  # its segment (for drive-level intervals)
     gps: np.ndarray  # (2,) map frame
     s: float  # the ego's arc position along the route (tracked as the generator did)
-    imu_heading: float
+    raster_yaw: float  # rad: the baseline's raster is turned by it (the IMU's heading, or the true one)
+    course: float | None  # rad: the plan graph is turned by it where the data set's plans are (else the route's)
     ahead_m: float  # metres from the ego to the junction, along the route
     branches: list[Branch]
 
@@ -170,6 +172,7 @@ def find_cases(road_map: RoadMap, data: Path, cache: SplitCache, split: str, con
         plan = RoutePlan.along(road_map, route, config.max_node_spacing)
         graphs, gps, yaw = _drive_frames(folder, road_map)
         s_all = plan.track_all(gps, yaw)
+        course = gps_course(gps) if config.plan_heading == "course" else None
         node_s = plan.s[plan.index]  # (N,) arc position of each OSM route node
         for row in rows:
             i = int(cache.info["sample"][row])
@@ -180,10 +183,12 @@ def find_cases(road_map: RoadMap, data: Path, cache: SplitCache, split: str, con
             found = branches(road_map, route, ahead[0])
             if not found:
                 continue
-            xy, _ = plan_from_graph(plan.graph(gps[i], float(s_all[i]), config), loader.traversed, loader.planned,
-                                    "ego")
+            heading = None if course is None else float(course[i])
+            xy, _ = plan_from_graph(plan.graph(gps[i], float(s_all[i]), config, heading), loader.traversed,
+                                    loader.planned, "ego")
             mismatched += int(not np.allclose(xy, cache.arrays["plan_xy"][row], atol=1e-3))
-            cases.append(Case(row, seg, gps[i], float(s_all[i]), float(graphs[i]["imu_heading"]),
+            raster_yaw = graphs[i]["imu_heading"] if config.raster_heading == "imu" else graphs[i]["true_pose"][2]
+            cases.append(Case(row, seg, gps[i], float(s_all[i]), float(raster_yaw), heading,
                               float(node_s[ahead[0]] - s_all[i]), found))
     return cases, mismatched
 
@@ -196,10 +201,10 @@ class RasterPlans:
         self.origin, shape = raster_grid(road_map, margin, config.raster_resolution)
         self.roads = road_raster(road_map, self.origin, shape, config)
 
-    def __call__(self, route: Route, gps: np.ndarray, imu_heading: float) -> np.ndarray:
+    def __call__(self, route: Route, gps: np.ndarray, yaw: float) -> np.ndarray:
         """(3, R, R) uint8 RGB, as the cache holds the routed images."""
         raster = route_raster(self.map, route, self.origin, self.roads.shape, self.config, self.roads)
-        labels = raster_crop(raster, self.origin, gps, imu_heading, self.config)
+        labels = raster_crop(raster, self.origin, gps, yaw, self.config)
         return np.ascontiguousarray(RASTER_COLOURS[labels].transpose(2, 0, 1))
 
 
@@ -211,11 +216,12 @@ def plan_batch(dataset: TrajectoryDataset, road_map: RoadMap, chunk: list[tuple[
     xy, flags, raster = [], [], []
     for case, branch in chunk:
         plan = RoutePlan.along(road_map, branch.route, config.max_node_spacing)
-        x, f = plan_from_graph(plan.graph(case.gps, case.s, config), loader.traversed, loader.planned, "ego")
+        x, f = plan_from_graph(plan.graph(case.gps, case.s, config, case.course), loader.traversed, loader.planned,
+                               "ego")
         xy.append(x)
         flags.append(f)
         if rasters is not None:
-            raster.append(rasters(branch.route, case.gps, case.imu_heading))
+            raster.append(rasters(branch.route, case.gps, case.raster_yaw))
     batch["plan_xy"], batch["plan_flags"] = torch.from_numpy(np.stack(xy)), torch.from_numpy(np.stack(flags))
     batch["plan"] = plan_features(batch["plan_xy"], batch["plan_flags"], dataset.variant)
     mismatched = 0
