@@ -106,16 +106,10 @@ def _stats(mean: float, std: float | None, ci: tuple[float, float] = (0.0, 0.0))
 
 
 def test_claim_verdicts_count_a_difference_within_its_noise_as_a_tie() -> None:
-    import tridentnet.study.report as report
-
-    columns = report.COLUMNS
-    try:
-        report.COLUMNS = ("ade_full",)
-        assert comparison(_stats(1.0, 0.01), _stats(1.2, 0.01))["ade_full"] == "better"
-        assert comparison(_stats(1.0, 0.3), _stats(1.2, 0.3))["ade_full"] == "tie"  # 0.2 < sqrt(0.18)
-        assert comparison(_stats(1.3, None, (1.25, 1.35)), _stats(1.0, None, (0.95, 1.05)))["ade_full"] == "worse"
-    finally:
-        report.COLUMNS = columns
+    one = ("ade_full",)
+    assert comparison(_stats(1.0, 0.01), _stats(1.2, 0.01), one)["ade_full"] == "better"
+    assert comparison(_stats(1.0, 0.3), _stats(1.2, 0.3), one)["ade_full"] == "tie"  # 0.2 < sqrt(0.18)
+    assert comparison(_stats(1.3, None, (1.25, 1.35)), _stats(1.0, None, (0.95, 1.05)), one)["ade_full"] == "worse"
     assert verdict({"ade_full": "better", "fde": "better"}, {"ade_full": "better", "fde": "better"}) == "holds"
     assert verdict({"ade_full": "better", "fde": "tie"}, {"ade_full": "better", "fde": "better"}) == \
         "cannot tell here"

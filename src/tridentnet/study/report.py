@@ -132,8 +132,8 @@ def better(a: dict[str, Any], b: dict[str, Any], column: str) -> str:
     return "better" if (delta < 0) == LOWER_IS_BETTER[column] else "worse"
 
 
-def comparison(a: dict[str, Any], b: dict[str, Any]) -> dict[str, str]:
-    return {c: better(a, b, c) for c in COLUMNS}
+def comparison(a: dict[str, Any], b: dict[str, Any], columns: tuple[str, ...] = COLUMNS) -> dict[str, str]:
+    return {c: better(a, b, c) for c in columns}
 
 
 def verdict(results: dict[str, str], want: dict[str, str]) -> str:
