@@ -140,9 +140,20 @@ def _run(values: dict[str, Any], run: Path, data: Path, cache: Path) -> str:
         _add_wall(run, "train_s", time.perf_counter() - began)
     for selection, report in zip(SELECTIONS, reports, strict=True):
         if not report.is_file():
-            result = evaluate(run / "checkpoints" / "best.ckpt", data, cache_dir=cache, selection=selection)
+            result = evaluate(_best(run), data, cache_dir=cache, selection=selection)
             write_json(report, result, allow_nan=True)
     return state
+
+
+def _best(run: Path) -> Path:
+    """The run's best checkpoint, as its training summary names it (a resumed run's Lightning may have written
+    best-v1.ckpt beside an older best.ckpt); RUN/checkpoints/best.ckpt for a summary without one."""
+    summary = run / "summary.json"
+    named = read_json(summary, "the run's summary").get("best_checkpoint") if summary.is_file() else None
+    path = run / "checkpoints" / Path(named).name if named else run / "checkpoints" / "best.ckpt"
+    if not path.is_file():
+        raise TridentError(f"{run}: no best checkpoint ({path.name} is missing)")
+    return path
 
 
 WALL_FILE = "wall.json"
@@ -192,7 +203,7 @@ def _analysis(run: Path, data: Path, cache: Path, map_: str | None) -> dict[str,
     if path.is_file():
         return read_json(path, "the run's analysis")
     road_map, sample, margin = data_map(data, map_)
-    result = analyse(open_run(run / "checkpoints" / "best.ckpt", data, cache), data, road_map, sample, margin)
+    result = analyse(open_run(_best(run), data, cache), data, road_map, sample, margin)
     write_json(path, result, what="the run's analysis")
     return result
 
@@ -219,7 +230,7 @@ def _figures(root: Path, table: str, data: Path, runs: dict[str, Path], cache: P
     OUT/figure5.png, and what they show."""
     from tridentnet.study.analyses import data_map, figure4, figure5, open_run
 
-    checkpoints = {name: path / "checkpoints" / "best.ckpt" for name, path in runs.items()}
+    checkpoints = {name: _best(path) for name, path in runs.items()}
     made_from = {name: [str(c), c.stat().st_size, c.stat().st_mtime_ns] for name, c in checkpoints.items()}
     kept = root / "figures.json"  # the figures of these very checkpoints are drawn already
     if kept.is_file() and read_json(kept, "the figures").get("made_from") == made_from:

@@ -170,8 +170,11 @@ def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | N
     # periodic and best: weights and config (46 MB each); last: everything --resume needs (138 MB with Adam state)
     periodic = ModelCheckpoint(dirpath=checkpoints, filename="epoch{epoch:03d}", auto_insert_metric_name=False,
                                every_n_epochs=config.checkpoint_every, save_top_k=-1, save_weights_only=True)
+    # best.ckpt is overwritten, never versioned: a run resumed from a moved folder (whose restored state does not
+    # know the best.ckpt there) would otherwise write best-v1.ckpt beside it
     best = ModelCheckpoint(dirpath=checkpoints, filename="best", monitor="val/ade_full", mode="min",
-                           save_top_k=1, auto_insert_metric_name=False, save_weights_only=True)
+                           save_top_k=1, auto_insert_metric_name=False, save_weights_only=True,
+                           enable_version_counter=False)
     last = LastCheckpoint(dirpath=checkpoints, filename="last", save_top_k=1, every_n_epochs=1,
                           enable_version_counter=False)
     return L.Trainer(
