@@ -123,6 +123,9 @@ def test_same_seed_same_bytes(town: Path, tmp_path: Path) -> None:
     assert meta.pop("geometry") == dataclasses.asdict(GEOMETRY)  # the one block the redesign added
     # and the one setting added since (issue 38: the localisation's heading error, 0.1 deg as before)
     assert meta["generator"]["config"]["drive"].pop("localisation_yaw_sigma_deg") == 0.1
+    # and the study's two ablation switches (issue 35), at the paper's choices
+    sample = meta["generator"]["config"]["sample"]
+    assert (sample.pop("raster_heading"), sample.pop("plan_heading")) == ("imu", "route")
     if _numpy_kernels() in PINNED:  # else the same bytes as the code before the redesign wrote
         (a / "meta.json").write_text(json.dumps(meta, indent=2))
         assert _digest(a) == PINNED[_numpy_kernels()]["generate"]
