@@ -259,7 +259,7 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
         seeds: seeds per model of Tables 1 and 2 (0 .. seeds - 1); the ablations have their file's
         quick: a few hundred samples and a few steps per run: tries the whole pipeline in minutes (no numbers
             to keep)
-        only: these experiment files only (table1-nominal, table2-intersection, ablations)
+        only: these experiment files only, comma-separated (table1-nominal, table2-intersection, ablations)
         map: generate the data sets from this OSM file instead of the embedded Helsinki map
     """
     from tridentnet.study.claims import write_report
@@ -268,7 +268,7 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
     root = Path(out)
     sets = _spec("data")
     quick_train = sets["quick"]["train"] if quick else {}
-    names = list(only or STUDY_FILES)
+    names = [n for item in only for n in item.split(",") if n] if only else list(STUDY_FILES)
     for name in names:
         if name not in STUDY_FILES:
             raise TridentError(f"--only {name}: choose among {', '.join(STUDY_FILES)}")
