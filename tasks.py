@@ -87,12 +87,12 @@ def verdict(report_path: Path) -> None:
 
 
 def parallel() -> list[str]:
-    """pytest-xdist's options for the whole suite: a worker per two cores up to four, a test file's tests in one
-    worker (its module fixtures are built once); each worker takes its share of the cores (tests/conftest.py).
-    Two workers on two cores: pytest 6 min 57 s from a clean clone against 10 min 10 s in one process (AMD EPYC,
-    2026-12-21)."""
+    """pytest-xdist's options for the whole suite: a worker per two cores up to four, each taking tests from the
+    other's queue when its own is done (``worksteal``: the study's two-minute test no longer decides the end);
+    each worker takes its share of the cores (tests/conftest.py). Two workers on two cores: pytest 6 min 57 s from
+    a clean clone against 10 min 10 s in one process (AMD EPYC, 2026-12-21)."""
     cores = os.cpu_count() or 1
-    return [] if cores < 2 else ["-n", str(min(4, max(2, cores // 2))), "--dist", "loadfile"]
+    return [] if cores < 2 else ["-n", str(min(4, max(2, cores // 2))), "--dist", "worksteal"]
 
 
 def test_job(extra: list[str]) -> None:

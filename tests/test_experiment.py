@@ -36,6 +36,8 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
 
     def small(name: str) -> dict:  # --quick, smaller still: a test of the pipeline, not of the numbers
         out = spec(name)
+        if name == "table1-nominal":  # on table 2's set: its two runs are table 1's, reused (8 runs, not 10)
+            out["data"] = "intersection"
         if name == "data":
             out["quick"] = {"data": {"samples": 150, "train_samples": None, "warps": 0},
                             "train": {"trainer": {"epochs": 1, "limit_train_batches": 1, "limit_val_batches": 1,
@@ -49,7 +51,7 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     args = ["experiment", "paper", "--out", str(study), "--quick", "--seeds", "1", "--map", str(town)]
     assert main(args) == 0
     err = capsys.readouterr().err
-    assert "[6/10 done] table2-intersection stpf seed 0: trained" in err
+    assert "[6/10 done] table2-intersection stpf seed 0: reused" in err  # table 1's run on the same set
     assert "[10/10 done] ablations stpf-gps-course seed 0: trained" in err
     table = (study / "paper.md").read_text()
     for row in ("| TridentNet (raster) | 1 |", "| TridentNetV2-STPF | 1 |", "| *paper* | | *1.511*",
@@ -73,6 +75,7 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     conditioning = paper["analyses"]["table2-intersection"]["stpf"][0]["conditioning"]
     assert conditioning["raster_mismatched"] == 0 and conditioning["queries"] > conditioning["samples"] > 0
     assert conditioning["ground truth"]["as driven"]["rate"] == 1.0  # the truth ends on the branch it drove
+    assert not (study / "data" / "nominal-quick").exists()
     oracle = json.loads((study / "oracle-intersection-quick.json").read_text())
     assert 0 < oracle["row"]["ade_full"] < 0.5  # the same drives but for a 0.2 m lateral wander
     runs = study / "runs" / "intersection-quick"
