@@ -26,6 +26,17 @@ _RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID")
 os.environ.setdefault("TRIDENTNET_CACHE", str(Path(__import__("tempfile").gettempdir()) / f"tridentnet-tests-{_RUN}")
                       if _RUN else str(Path(__import__("tempfile").mkdtemp(prefix="tridentnet-tests-"))))
 
+
+
+@pytest.fixture(autouse=True)
+def _working_directory_kept():  # type: ignore[no-untyped-def]
+    """A test that moves into its tmp_path must move back (monkeypatch.chdir): a passed test's folder is removed,
+    and a process the suite starts later in a removed folder cannot load torch."""
+    before = os.getcwd()
+    yield
+    assert os.getcwd() == before, "the test left the working directory changed: use monkeypatch.chdir"
+
+
 SMALL = FixtureConfig(splits={"train": 3, "test": 3}, arm=30.0, speed=10.0, stop_frames=3, seed=0)
 
 

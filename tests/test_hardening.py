@@ -305,8 +305,10 @@ def test_a_segment_whose_name_is_not_utf8_loads(tmp_path: Path, fixture_dataset:
     (["train", "--data", "d", "--kl-weight", "1"], "did you mean --loss.kl_weight?"),
     (["show", "d", "--out", "x.xyz"], "x.xyz: show writes a PNG; name the file .png"),
 ])
-def test_arguments_out_of_range(tmp_path: Path, capsys, args: list[str], expected: str) -> None:  # type: ignore[no-untyped-def]
-    os.chdir(tmp_path)
+def test_arguments_out_of_range(tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch, args: list[str],  # type: ignore[no-untyped-def]
+                                expected: str) -> None:
+    monkeypatch.chdir(tmp_path)  # and back: a passed test's tmp_path is removed, and a process started in a
+    # removed folder cannot load torch (oneMKL: "Cannot load libtorch_cpu.so")
     try:
         code = main(args)
     except SystemExit as stop:  # argparse's own exit, through our one-line parser

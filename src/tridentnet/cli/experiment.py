@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import sys
 import tempfile
 import time
@@ -250,6 +251,36 @@ def _figures(root: Path, table: str, data: Path, runs: dict[str, Path], cache: P
     return shown
 
 
+def _finished(root: Path, sets: dict[str, Any], quick: bool, map_: str | None, quick_train: dict[str, Any],
+              cache: Path) -> tuple[dict[str, Any], dict[tuple[str, str, int], tuple[Path, Path]]]:
+    """Every finished run of the study under OUT (both evaluations written, its identity this study's), whichever
+    invocation made it: the files that have one, and (file, model, seed) -> (run, data) in seed order. A run
+    left unfinished or made by another config is named on stderr and left out."""
+    specs: dict[str, Any] = {}
+    folders: dict[tuple[str, str, int], tuple[Path, Path]] = {}
+    for name in STUDY_FILES:
+        spec = _spec(name)
+        for label, model in spec["models"].items():
+            set_name = model.get("data", spec["data"])
+            data = root / "data" / (f"{set_name}-quick" if quick else set_name)
+            stamps = [(int(m.group(1)), path) for path in (root / "runs" / data.name).glob(f"{label}-seed*.json")
+                      if (m := re.fullmatch(rf"{re.escape(label)}-seed(\d+)\.json", path.name))]
+            for seed, stamp in sorted(stamps):
+                run = stamp.with_suffix("")
+                if not all((run / f"eval-{s}.json").is_file() for s in SELECTIONS):
+                    print(f"experiment: {run}: not finished, left out of the report", file=sys.stderr)
+                    continue
+                values = _train_values(spec, model, seed, data, run, cache, quick_train)
+                if not (data / "meta.json").is_file() or not _same_identity(
+                        read_json(stamp, "run identity"), _identity(values, data)):
+                    print(f"experiment: {run}: made by another config or data, left out of the report",
+                          file=sys.stderr)
+                    continue
+                specs[name] = spec
+                folders[(name, label, seed)] = (run, data)
+    return specs, folders
+
+
 @command()
 def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
                          only: list[str] | None = None, map: str | None = None) -> None:
@@ -276,23 +307,25 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
     jobs = [(name, label, seed) for name in names for label in specs[name]["models"]
             for seed in range(1 if quick else specs[name].get("seeds", seeds))]
     cache = root / "cache"
-    reports: dict[str, dict[str, dict[str, list[dict[str, Any]]]]] = {
-        name: {s: {label: [] for label in specs[name]["models"]} for s in SELECTIONS} for name in names}
-    analyses: dict[str, dict[str, list[dict[str, Any]]]] = {name: {label: [] for label in specs[name]["models"]}
-                                                            for name in names}
-    folders: dict[tuple[str, str, int], tuple[Path, Path]] = {}
     for i, (name, label, seed) in enumerate(jobs):
         spec = specs[name]
         model = spec["models"][label]
         data = _data(root, model.get("data", spec["data"]), sets, quick, map)
         run = root / "runs" / data.name / f"{label}-seed{seed}"
         print(f"experiment [{i}/{len(jobs)} done] {name} {label} seed {seed}: {run}", file=sys.stderr, flush=True)
-        values = _train_values(spec, model, seed, data, run, cache, quick_train)
-        state = _run(values, run, data, cache)
-        analyses[name][label].append(_analysis(run, data, cache, map))
+        state = _run(_train_values(spec, model, seed, data, run, cache, quick_train), run, data, cache)
+        _analysis(run, data, cache, map)
         print(f"experiment [{i + 1}/{len(jobs)} done] {name} {label} seed {seed}: {state}", file=sys.stderr,
               flush=True)
-        folders[(name, label, seed)] = (run, data)
+    # the report holds every finished run of the study on disk, not only this invocation's (--only, --seeds)
+    specs, folders = _finished(root, sets, quick, map, quick_train, cache)
+    names = list(specs)
+    reports: dict[str, dict[str, dict[str, list[dict[str, Any]]]]] = {
+        name: {s: {label: [] for label in specs[name]["models"]} for s in SELECTIONS} for name in names}
+    analyses: dict[str, dict[str, list[dict[str, Any]]]] = {name: {label: [] for label in specs[name]["models"]}
+                                                            for name in names}
+    for (name, label, _), (run, data) in folders.items():  # in seed order
+        analyses[name][label].append(_analysis(run, data, cache, map))
         for selection in SELECTIONS:
             reports[name][selection][label].append(read_json(run / f"eval-{selection}.json", "evaluation report"))
     oracles = {name: _oracle(root, _data(root, specs[name]["data"], sets, quick, map), cache, map)
