@@ -257,3 +257,49 @@ def test_model_file_errors_name_the_field(model_file: Path, tmp_path: Path) -> N
     with pytest.raises(TridentError, match=r"its tridentnet config is not valid \(cvae.modes: expected a whole "
                                            r"number, got \[12\]\)"):
         load_model(tmp_path / "m.safetensors")
+
+
+def _depth_by_hand(text: str) -> int:
+    """JSON nesting depth from the definition: walk the characters, skip strings (with their escapes)."""
+    depth = deepest = 0
+    i, in_string = 0, False
+    while i < len(text):
+        c = text[i]
+        if in_string:
+            if c == "\\":
+                i += 1  # the escaped character, whatever it is
+            elif c == '"':
+                in_string = False
+        elif c == '"':
+            in_string = True
+        elif c in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif c in "]}":
+            depth -= 1
+        i += 1
+    return deepest
+
+
+def test_json_depth_matches_a_walk_by_hand_on_random_documents() -> None:
+    from tridentnet.files import json_depth, loads_json
+
+    rng = random.Random(0)
+    pieces = ['[', '{', ']', '}', '"', '\\', '\\"', '\\\\', 'a', 'é', ':', ',']
+
+    def value(level: int) -> object:
+        kind = rng.randrange(4 if level < 8 else 2)
+        if kind == 0:
+            return "".join(rng.choice(pieces) for _ in range(rng.randrange(6)))  # brackets, quotes, backslashes
+        if kind == 1:
+            return rng.random()
+        if kind == 2:
+            return [value(level + 1) for _ in range(rng.randrange(3))]
+        return {"".join(rng.choice(pieces) for _ in range(3)): value(level + 1) for _ in range(rng.randrange(3))}
+
+    for _ in range(300):
+        text = json.dumps(value(0), ensure_ascii=rng.random() < 0.5)
+        assert json_depth(text) == json_depth(text.encode()) == _depth_by_hand(text), text
+    assert json_depth("") == 0 and json_depth('"[[["') == 0 and json_depth('["\\\\", [1]]') == 2
+    with pytest.raises(TridentError, match="nested deeper than 64 levels"):
+        loads_json("[" * 10_000 + "]" * 10_000, "deep.json")

@@ -14,6 +14,7 @@ import contextlib
 import errno
 import json
 import os
+import re
 import signal
 import stat
 import sys
@@ -155,32 +156,29 @@ def read_bytes(path: Path, what: str, limit: int = MAX_JSON_BYTES) -> bytes:
     return data
 
 
-def json_depth(text: str | bytes) -> int:
-    """How deep the brackets of a JSON text nest (strings skipped), in one pass and without recursion."""
+_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"', re.DOTALL)  # a string with its escapes
+_NOT_A_BRACKET = re.compile(rb"[^\[\]{}]+")
+_INNERMOST = re.compile(rb"\[\]|\{\}")
+
+
+def json_depth(text: str | bytes, at_most: int | None = None) -> int:
+    """How deep the brackets of a JSON text nest (brackets inside strings not counted), without recursion: drop
+    the strings and everything but brackets, then take off the innermost pairs, a level a round (all in the C
+    of ``re``). Exact for valid JSON; any other text ``json.loads`` refuses anyway. Stops at ``at_most``."""
     data = text.encode("utf-8", "surrogatepass") if isinstance(text, str) else text
-    depth = deepest = 0
-    in_string = escaped = False
-    for byte in data:
-        if in_string:
-            if escaped:
-                escaped = False
-            elif byte == 0x5C:  # backslash
-                escaped = True
-            elif byte == 0x22:  # quote
-                in_string = False
-        elif byte == 0x22:
-            in_string = True
-        elif byte in (0x5B, 0x7B):  # [ {
-            depth += 1
-            deepest = max(deepest, depth)
-        elif byte in (0x5D, 0x7D):  # ] }
-            depth -= 1
-    return deepest
+    brackets = _NOT_A_BRACKET.sub(b"", _JSON_STRING.sub(b"", data))
+    depth = 0
+    while brackets and (at_most is None or depth < at_most):
+        brackets, found = _INNERMOST.subn(b"", brackets)
+        if not found:
+            break
+        depth += 1
+    return depth
 
 
 def loads_json(text: str | bytes, where: str, max_depth: int = MAX_JSON_DEPTH) -> Any:
     """``json.loads`` with a bounded nesting depth and one clear error for anything unreadable."""
-    if json_depth(text) > max_depth:
+    if json_depth(text, at_most=max_depth + 1) > max_depth:
         raise TridentError(f"{where}: not readable JSON (nested deeper than {max_depth} levels)")
     try:
         return json.loads(text)
