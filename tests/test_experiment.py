@@ -85,6 +85,10 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     (runs / "stpf-seed0.json").write_text(json.dumps(stamp))
     assert main(args) == 0  # again: every run reused, nothing trained
     assert capsys.readouterr().err.count(": reused") == 10
+    assert main([*args, "--only", "ablations"]) == 0  # one file's runs, and a report of every finished run
+    assert capsys.readouterr().err.count(": reused") == 4
+    report = (study / "REPORT.md").read_text()
+    assert "| TridentNet (raster) | 1 |" in report and "| base: stpf | 1 |" in report and "![Figure 5]" in report
     stamp["train"]["trainer"]["seed"] = 7  # a run folder made by another config is never trained over
     (runs / "stpf-seed0.json").write_text(json.dumps(stamp))
     assert main(args) == 2

@@ -31,6 +31,7 @@ from tridentnet.files import read_json, write_json
 PAPER_FILES = ("table1-nominal", "table2-intersection")
 ABLATIONS = "ablations"
 STUDY_FILES = (*PAPER_FILES, ABLATIONS)
+FIGURE_TABLES = ("table2-intersection", "table1-nominal")  # Figures 4-5 from seed 0 of the first with an STPF run
 SELECTIONS = ("prior", "drivable")  # the paper's arg-max, and ours
 # train-config keys a later version added, with the value that does what the older code did: a saved identity
 # without the key is the same run when the key has that value
@@ -330,12 +331,12 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
             reports[name][selection][label].append(read_json(run / f"eval-{selection}.json", "evaluation report"))
     oracles = {name: _oracle(root, _data(root, specs[name]["data"], sets, quick, map), cache, map)
                for name in names if name in PAPER_FILES}
-    figure_table = next((n for n in PAPER_FILES if n in names), None)
+    figure_table = next((n for n in FIGURE_TABLES if (n, "stpf", 0) in folders), None)
     figures: dict[str, Any] = {}
     if figure_table is not None:
         runs = {}
         for label in ("tridentnet", "stpf"):  # each drawn under its model's name
-            if label in specs[figure_table]["models"]:
+            if (figure_table, label, 0) in folders:
                 first = reports[figure_table]["prior"][label][0]
                 runs[next(iter(first["results"]))] = folders[(figure_table, label, 0)][0]
         figures = _figures(root, figure_table, folders[(figure_table, "stpf", 0)][1], runs, cache, map)

@@ -181,7 +181,8 @@ def write_report(root: Path, specs: dict[str, Any], reports: dict[str, dict[str,
                  figures: dict[str, Any], table3: dict[str, Any], *, seeds: int, quick: bool, wall_s: float,
                  folders: dict[tuple[str, str, int], tuple[Path, Path]]) -> None:
     note = " (--quick: not numbers to keep)" if quick else ""
-    intro = (f"{seeds} seed(s) per model of Tables 1 and 2{note}; each cell: mean ± standard deviation over seeds "
+    intro = (f"Every finished run in this folder, whichever invocation made it{note}: the runs column counts a model's "
+             f"seeds (the study asks for {seeds}); each cell: mean ± standard deviation over seeds "
              "[the mean of the drive-level 95 % intervals]. The oracle row: the ground truth re-driven with "
              "another lateral-wander draw (the floor no model can be expected to beat).")
     tables = _tables(specs, reports, oracles)
