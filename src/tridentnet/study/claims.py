@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from tridentnet.files import write_json, write_text
+from tridentnet.files import read_json, write_json, write_text
 from tridentnet.study.report import (
     Reports,
     comparison,
@@ -231,9 +231,7 @@ def write_report(root: Path, specs: dict[str, Any], reports: dict[str, dict[str,
 
 
 def _wall(folders: dict[tuple[str, str, int], tuple[Path, Path]]) -> dict[str, Any]:
-    import json
-
-    recorded = [json.loads((run / "wall.json").read_text()) for run, _ in folders.values()
+    recorded = [read_json(run / "wall.json", "wall time") for run, _ in folders.values()
                 if (run / "wall.json").is_file()]
     return {"runs": len(folders), "recorded": len(recorded),
             "train_h": sum(r.get("train_s", 0.0) for r in recorded) / 3600}
