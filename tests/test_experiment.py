@@ -89,6 +89,13 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     assert capsys.readouterr().err.count(": reused") == 4
     report = (study / "REPORT.md").read_text()
     assert "| TridentNet (raster) | 1 |" in report and "| base: stpf | 1 |" in report and "![Figure 5]" in report
+    (study / "REPORT.md").unlink()
+    assert main([*args, "--report-only"]) == 0  # trains nothing, reports what is finished
+    assert ": reused" not in capsys.readouterr().err
+    again = (study / "REPORT.md").read_text()  # the same report but for its wall-time line
+    assert again.split("## What simulated")[1] == report.split("## What simulated")[1]
+    assert main(["experiment", "paper", "--out", str(tmp_path / "empty"), "--report-only"]) == 2
+    assert "no finished run of the study yet" in capsys.readouterr().err
     stamp["train"]["trainer"]["seed"] = 7  # a run folder made by another config is never trained over
     (runs / "stpf-seed0.json").write_text(json.dumps(stamp))
     assert main(args) == 2

@@ -284,7 +284,7 @@ def _finished(root: Path, sets: dict[str, Any], quick: bool, map_: str | None, q
 
 @command()
 def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
-                         only: list[str] | None = None, map: str | None = None) -> None:
+                         only: list[str] | None = None, map: str | None = None, report_only: bool = False) -> None:
     """
     Args:
         out: the study's folder: data/, runs/, the tables (paper.md, paper.json), REPORT.md and the figures
@@ -293,6 +293,8 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
             to keep)
         only: these experiment files only, comma-separated (table1-nominal, table2-intersection, ablations)
         map: generate the data sets from this OSM file instead of the embedded Helsinki map
+        report_only: train nothing: write the report from the runs finished so far (while another invocation
+            trains, say)
     """
     from tridentnet.study.claims import write_report
 
@@ -306,7 +308,7 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
             raise TridentError(f"--only {name}: choose among {', '.join(STUDY_FILES)}")
     specs = {name: _spec(name) for name in names}
     jobs = [(name, label, seed) for name in names for label in specs[name]["models"]
-            for seed in range(1 if quick else specs[name].get("seeds", seeds))]
+            for seed in range(1 if quick else specs[name].get("seeds", seeds))] if not report_only else []
     cache = root / "cache"
     for i, (name, label, seed) in enumerate(jobs):
         spec = specs[name]
@@ -320,6 +322,8 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
               flush=True)
     # the report holds every finished run of the study on disk, not only this invocation's (--only, --seeds)
     specs, folders = _finished(root, sets, quick, map, quick_train, cache)
+    if not folders:
+        raise TridentError(f"{root}: no finished run of the study yet; nothing to report (nothing written)")
     names = list(specs)
     reports: dict[str, dict[str, dict[str, list[dict[str, Any]]]]] = {
         name: {s: {label: [] for label in specs[name]["models"]} for s in SELECTIONS} for name in names}
