@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -21,11 +23,18 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     import torch
 
     torch.set_num_threads(_threads)
-# (one folder for all xdist workers of a run: an ONNX graph, exported once, serves them all; its writes are atomic)
-_RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID")
-os.environ.setdefault("TRIDENTNET_CACHE", str(Path(__import__("tempfile").gettempdir()) / f"tridentnet-tests-{_RUN}")
-                      if _RUN else str(Path(__import__("tempfile").mkdtemp(prefix="tridentnet-tests-"))))
+# one cache folder for the whole run, made by the controller (or a plain pytest) and inherited by the xdist
+# workers: an ONNX graph exported once serves them all (its writes are atomic); the controller removes it at the
+# end (pytest_sessionfinish below), so no run leaves its ~130 MB in /tmp
+_OWN_CACHE: Path | None = None
+if "TRIDENTNET_CACHE" not in os.environ:
+    _OWN_CACHE = Path(tempfile.mkdtemp(prefix="tridentnet-tests-"))
+    os.environ["TRIDENTNET_CACHE"] = str(_OWN_CACHE)
 
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    if _OWN_CACHE is not None and not os.environ.get("PYTEST_XDIST_WORKER"):
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(autouse=True)
