@@ -16,6 +16,7 @@ import os
 import shutil
 import subprocess
 import sys
+import sysconfig
 import venv
 from pathlib import Path
 
@@ -51,7 +52,15 @@ def setup() -> None:
         print(f"creating {VENV}", flush=True)
         venv.create(VENV, with_pip=True)
     run(PY, "-m", "pip", "install", "--quiet", "--upgrade", "pip")
-    run(PY, "-m", "pip", "install", "--quiet", "-e", f"{ROOT}[dev]")
+    # pip byte-compiles every file it installs one by one (~45 s of the ~95 s on two cores); compileall does the
+    # same on every core (~34 s). Not skipped: where PYTHONDONTWRITEBYTECODE is set, each process of the suite would
+    # compile what it imports again (~15 s a process). compileall's exit status is ignored, as pip ignores the same
+    # errors (files of the installed packages written for other Python versions)
+    run(PY, "-m", "pip", "install", "--quiet", "--no-compile", "-e", f"{ROOT}[dev]")
+    site = sysconfig.get_path("purelib", vars={"base": str(VENV), "platbase": str(VENV)})
+    print(f"+ {PY} -m compileall -q -j 0 {site}", flush=True)
+    subprocess.run([str(PY), "-m", "compileall", "-q", "-j", "0", site], cwd=ROOT, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
     stamp.write_text(want)
 
 

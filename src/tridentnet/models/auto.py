@@ -119,14 +119,15 @@ def check(got: Generation, want: Generation, precision: str) -> str | None:
     return None
 
 
-def _time_batch1(paths: dict[str, Any], inputs: tuple[torch.Tensor, torch.Tensor]) -> dict[str, float]:
+def _time_batch1(paths: dict[str, Any], inputs: tuple[torch.Tensor, torch.Tensor],
+                 rounds: int = ROUNDS) -> dict[str, float]:
     semantic, plan = inputs[0][:1], inputs[1][:1]
     for fn in paths.values():
         for _ in range(3):
             fn(semantic, plan)
     samples: dict[str, list[float]] = {name: [] for name in paths}
     order = list(paths.items())
-    for r in range(ROUNDS):  # every other round in reverse order: no path always follows the same one
+    for r in range(rounds):  # every other round in reverse order: no path always follows the same one
         for name, fn in order if r % 2 == 0 else order[::-1]:
             for _ in range(WARM):  # untimed: the previous path's threads may still spin (runtime.bench.compare)
                 fn(semantic, plan)
@@ -170,9 +171,9 @@ def choose(net: TrajectoryGenerator, precision: str = "auto", backend: str = "au
 
 
 def measure(net: TrajectoryGenerator, paths: list[tuple[str, str]],
-            inputs: tuple[torch.Tensor, torch.Tensor] | None = None) -> Choice:
-    """Build, check and time ``paths`` (and eager float32, the baseline); the fastest of ``paths`` that passes,
-    or eager float32 where none does."""
+            inputs: tuple[torch.Tensor, torch.Tensor] | None = None, rounds: int = ROUNDS) -> Choice:
+    """Build, check and time ``paths`` (and eager float32, the baseline) over ``rounds`` interleaved rounds; the
+    fastest of ``paths`` that passes, or eager float32 where none does."""
     if inputs is None:
         from tridentnet.models.calibration import map_inputs
 
@@ -197,7 +198,7 @@ def measure(net: TrajectoryGenerator, paths: list[tuple[str, str]],
             built[name] = fast
     with torch.inference_mode():
         # ms to the microsecond, the one copy the reason and the record both print from
-        timings = {k: round(v, 3) for k, v in _time_batch1(built, inputs).items()}
+        timings = {k: round(v, 3) for k, v in _time_batch1(built, inputs, rounds).items()}
     eligible = [name for name in timings if tuple(name.split("/")) in paths] or ["fp32/eager"]
     best = min(eligible, key=timings.__getitem__)
     eager = timings["fp32/eager"]

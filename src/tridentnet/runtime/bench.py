@@ -113,7 +113,7 @@ def bench_inference(net: TrajectoryGenerator, quick: bool, device: torch.device,
     eager_batched = lambda b: net.generate(b)  # noqa: E731
     reference = _per_sample_reference(net)
     fast = {f"{p}/{b}": FastGenerator(net, precision=p, backend=b) for p, b in paths}
-    rounds, repeats = (3, 10) if quick else (7, 30)
+    rounds, repeats, warmup = (2, 5, 1) if quick else (7, 30, 3)  # --quick: every line once, not a measurement
     out: dict[str, Any] = {}
     for batch_size in (1, 32):
         batch = {k: v.to(device) for k, v in example_batch(net.config, batch_size).items()}
@@ -122,7 +122,7 @@ def bench_inference(net: TrajectoryGenerator, quick: bool, device: torch.device,
         for name, f in fast.items():
             fns[name] = functools.partial(f, batch["semantic"], batch["plan"])
         reps = repeats if batch_size == 1 else max(2, repeats // 10)
-        out[f"batch{batch_size}"] = compare(fns, warmup=3, rounds=rounds, repeats=reps,
+        out[f"batch{batch_size}"] = compare(fns, warmup=warmup, rounds=rounds, repeats=reps,
                                             settle=3 if batch_size == 1 else 1)
     return out
 
@@ -158,8 +158,8 @@ def bench_models(quick: bool, device: torch.device) -> dict[str, dict[str, float
                 net.generate(batch)
 
         fns[config.name] = run
-    rounds, repeats = (3, 10) if quick else (7, 30)
-    stats = compare(fns, warmup=3, rounds=rounds, repeats=repeats)
+    rounds, repeats, warmup = (2, 5, 1) if quick else (7, 30, 3)
+    stats = compare(fns, warmup=warmup, rounds=rounds, repeats=repeats)
     return {name: {"parameters": params[name], "batch1_ms": stats[name]["median_s"] * 1e3,
                    "iqr_ms": stats[name]["iqr_s"] * 1e3} for name in fns}
 
@@ -282,9 +282,10 @@ def run_bench(*, quick: bool = False, device: str = "cpu", threads: int = 0,
         "models": bench_models(quick, dev),
     }
     if dev.type == "cpu":
-        from tridentnet.models.auto import candidates, measure
+        from tridentnet.models.auto import ROUNDS, candidates, measure
 
-        choice = measure(net, candidates())  # measured now, as a first load on this machine would
+        # measured now, as a first load on this machine would (--quick: two rounds, not the eight of a first load)
+        choice = measure(net, candidates(), rounds=2 if quick else ROUNDS)
         result["auto"] = {"precision": choice.precision, "backend": choice.backend, "reason": choice.reason,
                           "timings_ms": choice.timings_ms, "rejected": choice.rejected}
         result["online"] = {"eager": bench_online(net, quick, "eager", "fp32")}
