@@ -49,10 +49,13 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     write_town(town, TownConfig(blocks_x=4, blocks_y=4, seed=1))
     study = tmp_path / "study"
     args = ["experiment", "paper", "--out", str(study), "--quick", "--seeds", "1", "--map", str(town)]
-    assert main(args) == 0
+    assert main([*args, "--jobs", "2"]) == 0  # two runs at a time, each in a process of its own
     err = capsys.readouterr().err
-    assert "[6/10 done] table2-intersection stpf seed 0: reused" in err  # table 1's run on the same set
-    assert "[10/10 done] ablations stpf-gps-course seed 0: trained" in err
+    assert "experiment: 10 runs, 2 at a time on" in err
+    assert err.count(": trained") == 8 and err.count(": reused") == 2  # table 1's runs on the same set as table 2's
+    assert "ablations stpf-gps-course seed 0: trained" in err and "Epoch" not in err  # Lightning's is in the logs
+    runs = study / "runs" / "intersection-quick"
+    assert "trained 1 epochs" in (runs / "stpf-seed0.log").read_text()
     table = (study / "paper.md").read_text()
     for row in ("| TridentNet (raster) | 1 |", "| TridentNetV2-STPF | 1 |", "| *paper* | | *1.511*",
                 "| ground truth | 1 | 0.000", "| follow the plan | 1 |", "selection `prior`", "selection `drivable`",
@@ -78,13 +81,13 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     assert not (study / "data" / "nominal-quick").exists()
     oracle = json.loads((study / "oracle-intersection-quick.json").read_text())
     assert 0 < oracle["row"]["ade_full"] < 0.5  # the same drives but for a 0.2 m lateral wander
-    runs = study / "runs" / "intersection-quick"
     stamp = json.loads((runs / "stpf-seed0.json").read_text())
     assert stamp["train"]["variant"] == "stpf" and len(stamp["data_sha256"]) == 64
     del stamp["train"]["inputs"]  # a run stamped before `inputs` existed is the same run
     (runs / "stpf-seed0.json").write_text(json.dumps(stamp))
     assert main(args) == 0  # again: every run reused, nothing trained
-    assert capsys.readouterr().err.count(": reused") == 10
+    err = capsys.readouterr().err
+    assert err.count(": reused") == 10 and "[6/10 done] table2-intersection stpf seed 0: reused" in err
     assert main([*args, "--only", "ablations"]) == 0  # one file's runs, and a report of every finished run
     assert capsys.readouterr().err.count(": reused") == 4
     report = (study / "REPORT.md").read_text()

@@ -11,8 +11,10 @@ a folder made by another config is refused. The study can so be carried on over 
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import os
 import re
 import sys
 import tempfile
@@ -24,7 +26,7 @@ from typing import Any
 import yaml
 
 from tridentnet.cli import command, resolve, run_resolved
-from tridentnet.cli.types import Seeds
+from tridentnet.cli.types import Jobs, Seeds
 from tridentnet.errors import TridentError
 from tridentnet.files import read_json, write_json
 
@@ -210,6 +212,99 @@ def _analysis(run: Path, data: Path, cache: Path, map_: str | None) -> dict[str,
     return result
 
 
+def _job(values: dict[str, Any], run: Path, data: Path, cache: Path, map_: str | None) -> str:
+    """One run of the study, trained (or resumed, or reused) and evaluated, then analysed."""
+    state = _run(values, run, data, cache)
+    _analysis(run, data, cache, map_)
+    return state
+
+
+def _worker_init(parent: int, threads: int) -> None:
+    """A ``--jobs`` worker: the pool's rules (``files.pool_worker_init``), then its share of the cores for torch."""
+    import torch
+
+    from tridentnet.files import pool_worker_init
+
+    pool_worker_init(parent)
+    torch.set_num_threads(threads)
+
+
+def _logged_job(values: dict[str, Any], run: Path, data: Path, cache: Path, map_: str | None) -> str:
+    """``_job`` in a ``--jobs`` worker, its output (Lightning's progress, the evaluation's) appended to RUN.log
+    beside the run's folder: two runs' progress bars on one terminal would overwrite each other."""
+    run.parent.mkdir(parents=True, exist_ok=True)
+    with open(run.parent / f"{run.name}.log", "ab") as log:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        saved = os.dup(1), os.dup(2)
+        os.dup2(log.fileno(), 1)
+        os.dup2(log.fileno(), 2)
+        try:
+            return _job(values, run, data, cache, map_)
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
+
+
+Job = tuple[str, str, int, dict[str, Any], Path, Path]  # file, model, seed, train config, run folder, data set
+
+
+def _complete(run: Path) -> bool:
+    """Both evaluations and the analysis written: the run has nothing left to do."""
+    return all((run / f"eval-{s}.json").is_file() for s in SELECTIONS) and (run / "analysis.json").is_file()
+
+
+def _run_jobs(jobs: list[Job], cache: Path, map_: str | None, workers: int) -> None:
+    """Every job, one after another in this process, or (``workers`` > 1) the complete ones here and the others
+    ``workers`` at a time in spawned processes, each on its share of the cores; a progress line as each starts
+    and ends."""
+    total, done = len(jobs), 0
+    parallel = [job for job in jobs if not _complete(job[4])] if workers > 1 else []
+    if len(parallel) < 2:
+        parallel = []
+    for name, label, seed, values, run, data in (job for job in jobs if job not in parallel):
+        print(f"experiment [{done}/{total} done] {name} {label} seed {seed}: {run}", file=sys.stderr, flush=True)
+        state = _job(values, run, data, cache, map_)
+        done += 1
+        print(f"experiment [{done}/{total} done] {name} {label} seed {seed}: {state}", file=sys.stderr, flush=True)
+    if not parallel:
+        return
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    print(f"experiment: {len(parallel)} runs, {workers} at a time on {threads} thread(s) each; each run's output "
+          "in runs/<set>/<run>.log", file=sys.stderr, flush=True)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_init, initargs=(os.getpid(), threads))
+    try:
+        running: dict[Future[str], Job] = {}
+        queue = list(parallel)
+        while queue or running:
+            while queue and len(running) < workers:
+                job = queue.pop(0)
+                name, label, seed, values, run, data = job
+                print(f"experiment [{done}/{total} done] {name} {label} seed {seed}: started, {run}",
+                      file=sys.stderr, flush=True)
+                running[pool.submit(_logged_job, values, run, data, cache, map_)] = job
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in finished:
+                name, label, seed, _, run, _ = running.pop(future)
+                state = future.result()  # a run's error ends the study here; the others resume next time
+                done += 1
+                print(f"experiment [{done}/{total} done] {name} {label} seed {seed}: {state}", file=sys.stderr,
+                      flush=True)
+    finally:
+        for process in list(getattr(pool, "_processes", {}).values()):  # the other runs resume from last.ckpt
+            with contextlib.suppress(OSError):
+                process.kill()
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _oracle(root: Path, data: Path, cache: Path, map_: str | None) -> dict[str, Any]:
     """The oracle floor of a data set's test split (``study.oracle``), made once: OUT/oracle-<data>.json."""
     from tridentnet.data.config import LoaderConfig
@@ -284,7 +379,8 @@ def _finished(root: Path, sets: dict[str, Any], quick: bool, map_: str | None, q
 
 @command()
 def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
-                         only: list[str] | None = None, map: str | None = None, report_only: bool = False) -> None:
+                         only: list[str] | None = None, map: str | None = None, report_only: bool = False,
+                         jobs: Jobs = 1) -> None:
     """
     Args:
         out: the study's folder: data/, runs/, the tables (paper.md, paper.json), REPORT.md and the figures
@@ -295,6 +391,9 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
         map: generate the data sets from this OSM file instead of the embedded Helsinki map
         report_only: train nothing: write the report from the runs finished so far (while another invocation
             trains, say)
+        jobs: runs trained at once, each in its own process on its share of the cores (the data sets, Table 3
+            and the report are made with all of them); 2 on two cores: 1.2x (TridentNet) to 1.3x (STPF) the
+            steps per second of one run on both
     """
     from tridentnet.study.claims import write_report
 
@@ -307,19 +406,17 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
         if name not in STUDY_FILES:
             raise TridentError(f"--only {name}: choose among {', '.join(STUDY_FILES)}")
     specs = {name: _spec(name) for name in names}
-    jobs = [(name, label, seed) for name in names for label in specs[name]["models"]
+    todo = [(name, label, seed) for name in names for label in specs[name]["models"]
             for seed in range(1 if quick else specs[name].get("seeds", seeds))] if not report_only else []
     cache = root / "cache"
-    for i, (name, label, seed) in enumerate(jobs):
+    planned: list[Job] = []
+    for name, label, seed in todo:  # the data sets first, made here with every core
         spec = specs[name]
         model = spec["models"][label]
         data = _data(root, model.get("data", spec["data"]), sets, quick, map)
         run = root / "runs" / data.name / f"{label}-seed{seed}"
-        print(f"experiment [{i}/{len(jobs)} done] {name} {label} seed {seed}: {run}", file=sys.stderr, flush=True)
-        state = _run(_train_values(spec, model, seed, data, run, cache, quick_train), run, data, cache)
-        _analysis(run, data, cache, map)
-        print(f"experiment [{i + 1}/{len(jobs)} done] {name} {label} seed {seed}: {state}", file=sys.stderr,
-              flush=True)
+        planned.append((name, label, seed, _train_values(spec, model, seed, data, run, cache, quick_train), run, data))
+    _run_jobs(planned, cache, map, jobs)
     # the report holds every finished run of the study on disk, not only this invocation's (--only, --seeds)
     specs, folders = _finished(root, sets, quick, map, quick_train, cache)
     if not folders:

@@ -44,6 +44,7 @@ if TYPE_CHECKING:  # to the type checker they are the numbers they hold
     Threads: TypeAlias = int
     Window: TypeAlias = int
     Seeds: TypeAlias = int
+    Jobs: TypeAlias = int
     NonNegative: TypeAlias = float
     Share: TypeAlias = float
 else:
@@ -59,6 +60,7 @@ else:
     Threads = whole(0, 1024)
     Window = whole(1, 100_000)
     Seeds = whole(1, 20)
+    Jobs = whole(1, 64)
     NonNegative = at_least(0.0)
     Share = ClosedUnitInterval  # a number in 0..1
 
