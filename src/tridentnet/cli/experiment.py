@@ -275,7 +275,14 @@ def _run_jobs(jobs: list[Job], cache: Path, map_: str | None, workers: int) -> N
         return
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+    from multiprocessing import resource_tracker
 
+    # a worker killed mid-run (Ctrl-C, an error in another run) leaves semaphores its libraries made; the tracker
+    # process removes them when this process ends and warns of each, after the one line an interrupt prints
+    quiet = "ignore::UserWarning:multiprocessing.resource_tracker"
+    if quiet not in sys.warnoptions:
+        sys.warnoptions.append(quiet)
+    resource_tracker.ensure_running()
     threads = max(1, (os.cpu_count() or 1) // workers)
     print(f"experiment: {len(parallel)} runs, {workers} at a time on {threads} thread(s) each; each run's output "
           "in runs/<set>/<run>.log", file=sys.stderr, flush=True)
