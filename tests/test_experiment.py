@@ -4,6 +4,7 @@ run, never retrained, and its tables with the reference rows and the paper's num
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -88,8 +89,14 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     assert main(args) == 0  # again: every run reused, nothing trained
     err = capsys.readouterr().err
     assert err.count(": reused") == 10 and "[6/10 done] table2-intersection stpf seed 0: reused" in err
+    stopped = study / "runs" / "intersection-headings-quick" / "stpf-gps-course-seed0"  # as a Ctrl-C in its
+    for entry in stopped.iterdir():  # first epoch leaves it: no checkpoint yet, only the run's record and logs
+        if entry.name not in ("run.json", "logs"):
+            shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
     assert main([*args, "--only", "ablations"]) == 0  # one file's runs, and a report of every finished run
-    assert capsys.readouterr().err.count(": reused") == 4
+    err = capsys.readouterr().err
+    assert err.count(": reused") == 3 and "stopped before its first checkpoint; trained from the start" in err
+    assert "ablations stpf-gps-course seed 0: trained" in err
     report = (study / "REPORT.md").read_text()
     assert "| TridentNet (raster) | 1 |" in report and "| base: stpf | 1 |" in report and "![Figure 5]" in report
     (study / "REPORT.md").unlink()

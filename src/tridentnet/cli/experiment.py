@@ -28,7 +28,7 @@ import yaml
 from tridentnet.cli import command, resolve, run_resolved
 from tridentnet.cli.types import Jobs, Seeds
 from tridentnet.errors import TridentError
-from tridentnet.files import read_json, write_json
+from tridentnet.files import clear_folder, folder_lock, is_empty_folder, read_json, write_json
 
 PAPER_FILES = ("table1-nominal", "table2-intersection")
 ABLATIONS = "ablations"
@@ -138,6 +138,11 @@ def _run(values: dict[str, Any], run: Path, data: Path, cache: Path) -> str:
     state = "evaluated"
     if not (run / "summary.json").is_file():
         last = run / "checkpoints" / "last.ckpt"
+        if not last.is_file() and run.is_dir() and not is_empty_folder(run):
+            with folder_lock(run, "experiment"):  # a process training there now is named, never cleared under
+                clear_folder(run)
+            print(f"experiment: {run}: stopped before its first checkpoint; trained from the start",
+                  file=sys.stderr, flush=True)
         state = "resumed" if last.is_file() else "trained"
         began = time.perf_counter()
         run_resolved(cmd_train, {**values, "resume": str(last) if last.is_file() else None})
