@@ -114,6 +114,11 @@ def test_claim_verdicts_count_a_difference_within_its_noise_as_a_tie() -> None:
     assert verdict({"ade_full": "better", "fde": "tie"}, {"ade_full": "better", "fde": "better"}) == \
         "cannot tell here"
     assert verdict({"ade_full": "worse", "fde": "tie"}, {"ade_full": "better", "fde": "better"}) == "does not hold"
+    # one seed and no interval (ADE_HALF): 0.9 against 0.5 is not called a tie, nor judged
+    half = {"name": "m", "row": {"ade_half": {"mean": 0.9, "std": None}}, "ci": {}}
+    assert comparison(half, {**half, "row": {"ade_half": {"mean": 0.5, "std": None}}}, ("ade_half",)) == {
+        "ade_half": "not judged (one seed, no interval)"}
+    assert verdict({"ade_half": "not judged (one seed, no interval)"}, {"ade_half": "better"}) == "cannot tell here"
 
 
 @pytest.mark.parametrize("inputs", ["plan", "map"])

@@ -124,9 +124,15 @@ def stats(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return {"row": summary(runs), "ci": ci, "name": name}
 
 
+UNJUDGED = "not judged (one seed, no interval)"
+
+
 def better(a: dict[str, Any], b: dict[str, Any], column: str) -> str:
-    """'better', 'worse' or 'tie' for a against b on a column: a difference smaller than its noise is a tie."""
+    """'better', 'worse' or 'tie' for a against b on a column: a difference smaller than its noise is a tie. A
+    column with one seed and no drive-level interval (ADE_HALF, DAC_HALF) has no noise to judge by: UNJUDGED."""
     delta, noise = difference(a, b, column)
+    if math.isinf(noise):
+        return UNJUDGED
     if abs(delta) <= noise:
         return "tie"
     return "better" if (delta < 0) == LOWER_IS_BETTER[column] else "worse"
@@ -138,11 +144,11 @@ def comparison(a: dict[str, Any], b: dict[str, Any], columns: tuple[str, ...] = 
 
 def verdict(results: dict[str, str], want: dict[str, str]) -> str:
     """'holds' when every wanted column came out as wanted, 'does not hold' when one came out the other way,
-    'cannot tell here' when the misses are ties only."""
+    'cannot tell here' when the misses are ties (or columns not judged) only."""
     misses = [c for c, w in want.items() if results.get(c) != w]
     if not misses:
         return "holds"
-    if any(results.get(c) not in ("tie", None) for c in misses):
+    if any(results.get(c) not in ("tie", UNJUDGED, None) for c in misses):
         return "does not hold"
     return "cannot tell here"
 
