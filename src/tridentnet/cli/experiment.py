@@ -310,10 +310,12 @@ def _run_jobs(jobs: list[Job], cache: Path, map_: str | None, workers: int) -> N
                 done += 1
                 print(f"experiment [{done}/{total} done] {name} {label} seed {seed}: {state}", file=sys.stderr,
                       flush=True)
-    finally:
-        for process in list(getattr(pool, "_processes", {}).values()):  # the other runs resume from last.ckpt
+    except BaseException:  # an error in one run, or Ctrl-C: the other runs stop here and resume from last.ckpt
+        for process in list(getattr(pool, "_processes", {}).values()):
             with contextlib.suppress(OSError):
                 process.kill()
+        raise
+    finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
