@@ -116,6 +116,11 @@ def _train_values(spec: dict[str, Any], model: dict[str, Any], seed: int, data: 
         Path(f.name).unlink()
 
 
+def _evaluated(run: Path) -> bool:
+    """Both of the run's evaluations are written."""
+    return all((run / f"eval-{s}.json").is_file() for s in SELECTIONS)
+
+
 def _run(values: dict[str, Any], run: Path, data: Path, cache: Path) -> str:
     """Train (or resume, or reuse) one run and score its best checkpoint under both selections."""
     from tridentnet.cli.learn import cmd_train
@@ -133,7 +138,7 @@ def _run(values: dict[str, Any], run: Path, data: Path, cache: Path) -> str:
         run.parent.mkdir(parents=True, exist_ok=True)
         write_json(stamp, identity, what="the run's identity")
     reports = [run / f"eval-{s}.json" for s in SELECTIONS]
-    if all(r.is_file() for r in reports):
+    if _evaluated(run):
         return "reused"
     state = "evaluated"
     if not (run / "summary.json").is_file():
@@ -260,7 +265,12 @@ Job = tuple[str, str, int, dict[str, Any], Path, Path]  # file, model, seed, tra
 
 def _complete(run: Path) -> bool:
     """Both evaluations and the analysis written: the run has nothing left to do."""
-    return all((run / f"eval-{s}.json").is_file() for s in SELECTIONS) and (run / "analysis.json").is_file()
+    return _evaluated(run) and (run / "analysis.json").is_file()
+
+
+def _progress(done: int, total: int, job: Job, what: str) -> None:
+    name, label, seed = job[:3]
+    print(f"experiment [{done}/{total} done] {name} {label} seed {seed}: {what}", file=sys.stderr, flush=True)
 
 
 def _run_jobs(jobs: list[Job], cache: Path, map_: str | None, workers: int) -> None:
@@ -271,11 +281,11 @@ def _run_jobs(jobs: list[Job], cache: Path, map_: str | None, workers: int) -> N
     parallel = [job for job in jobs if not _complete(job[4])] if workers > 1 else []
     if len(parallel) < 2:
         parallel = []
-    for name, label, seed, values, run, data in (job for job in jobs if job not in parallel):
-        print(f"experiment [{done}/{total} done] {name} {label} seed {seed}: {run}", file=sys.stderr, flush=True)
-        state = _job(values, run, data, cache, map_)
+    for job in (job for job in jobs if job not in parallel):
+        _progress(done, total, job, str(job[4]))
+        state = _job(*job[3:], cache, map_)
         done += 1
-        print(f"experiment [{done}/{total} done] {name} {label} seed {seed}: {state}", file=sys.stderr, flush=True)
+        _progress(done, total, job, state)
     if not parallel:
         return
     import multiprocessing
@@ -299,17 +309,14 @@ def _run_jobs(jobs: list[Job], cache: Path, map_: str | None, workers: int) -> N
         while queue or running:
             while queue and len(running) < workers:
                 job = queue.pop(0)
-                name, label, seed, values, run, data = job
-                print(f"experiment [{done}/{total} done] {name} {label} seed {seed}: started, {run}",
-                      file=sys.stderr, flush=True)
-                running[pool.submit(_logged_job, values, run, data, cache, map_)] = job
+                _progress(done, total, job, f"started, {job[4]}")
+                running[pool.submit(_logged_job, *job[3:], cache, map_)] = job
             finished, _ = wait(running, return_when=FIRST_COMPLETED)
             for future in finished:
-                name, label, seed, _, run, _ = running.pop(future)
+                job = running.pop(future)
                 state = future.result()  # a run's error ends the study here; the others resume next time
                 done += 1
-                print(f"experiment [{done}/{total} done] {name} {label} seed {seed}: {state}", file=sys.stderr,
-                      flush=True)
+                _progress(done, total, job, state)
     except BaseException:  # an error in one run, or Ctrl-C: the other runs stop here and resume from last.ckpt
         for process in list(getattr(pool, "_processes", {}).values()):
             with contextlib.suppress(OSError):
@@ -377,7 +384,7 @@ def _finished(root: Path, sets: dict[str, Any], quick: bool, map_: str | None, q
                       if (m := re.fullmatch(rf"{re.escape(label)}-seed(\d+)\.json", path.name))]
             for seed, stamp in sorted(stamps):
                 run = stamp.with_suffix("")
-                if not all((run / f"eval-{s}.json").is_file() for s in SELECTIONS):
+                if not _evaluated(run):
                     print(f"experiment: {run}: not finished, left out of the report", file=sys.stderr)
                     continue
                 values = _train_values(spec, model, seed, data, run, cache, quick_train)

@@ -46,6 +46,12 @@ def forward_macs(config: ModelConfig) -> int:
     return macs
 
 
+def _timing(quick: bool) -> tuple[int, int, int]:
+    """(rounds, timed calls a round, warm-up calls) of ``compare``: --quick shows every line once, it measures
+    nothing."""
+    return (2, 5, 1) if quick else (7, 30, 3)
+
+
 def _timed(fn: Callable[[], Any], repeats: int) -> list[float]:
     out = []
     for _ in range(repeats):
@@ -113,7 +119,7 @@ def bench_inference(net: TrajectoryGenerator, quick: bool, device: torch.device,
     eager_batched = lambda b: net.generate(b)  # noqa: E731
     reference = _per_sample_reference(net)
     fast = {f"{p}/{b}": FastGenerator(net, precision=p, backend=b) for p, b in paths}
-    rounds, repeats, warmup = (2, 5, 1) if quick else (7, 30, 3)  # --quick: every line once, not a measurement
+    rounds, repeats, warmup = _timing(quick)
     out: dict[str, Any] = {}
     for batch_size in (1, 32):
         batch = {k: v.to(device) for k, v in example_batch(net.config, batch_size).items()}
@@ -158,7 +164,7 @@ def bench_models(quick: bool, device: torch.device) -> dict[str, dict[str, float
                 net.generate(batch)
 
         fns[config.name] = run
-    rounds, repeats, warmup = (2, 5, 1) if quick else (7, 30, 3)
+    rounds, repeats, warmup = _timing(quick)
     stats = compare(fns, warmup=warmup, rounds=rounds, repeats=repeats)
     return {name: {"parameters": params[name], "batch1_ms": stats[name]["median_s"] * 1e3,
                    "iqr_ms": stats[name]["iqr_s"] * 1e3} for name in fns}
