@@ -39,10 +39,14 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
         out = spec(name)
         if name == "table1-nominal":  # on table 2's set: its two runs are table 1's, reused (8 runs, not 10)
             out["data"] = "intersection"
-        if name == "data":
+        if name == "data":  # fewer samples, one step of 8, narrow map and graph encoders (checkpoints of 13 MB,
+            # not 225): the raster's plan encoder keeps its width, for the untrained raster model's trajectories
+            # leave the road, and Figure 4 draws DAC failures
             out["quick"] = {"data": {"samples": 150, "train_samples": None, "warps": 0},
                             "train": {"trainer": {"epochs": 1, "limit_train_batches": 1, "limit_val_batches": 1,
-                                                  "batch_size": 8}}}
+                                                  "batch_size": 8},
+                                      "semantic": {"input_size": 64, "channels": [8, 8, 8, 8]},
+                                      "graph": {"hidden": 64}}}
         return out
 
     monkeypatch.setattr(experiment, "_spec", small)

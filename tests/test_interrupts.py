@@ -11,6 +11,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from tridentnet.data.cache import cache_key
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.layout import find_splits
@@ -66,6 +68,33 @@ def test_cache_key_follows_contents_not_mtimes(fixture_dataset: Path, tmp_path: 
     assert cache_key(find_splits(root)["test"], meta, config) != key
 
 
+def test_cache_key_reads_a_remembered_file_again_once_it_changes(fixture_dataset: Path, tmp_path: Path,
+                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """One process hashes a settled file once; an edit that kept its size and mtime changes its inode change
+    time, so it is read again."""
+    import hashlib
+
+    from tridentnet.data import cache
+
+    monkeypatch.setattr(cache, "SETTLED_NS", 0)  # every file settled at once (2 s in use)
+    root = tmp_path / "copy"
+    shutil.copytree(fixture_dataset, root, copy_function=shutil.copy2)
+    meta, config, segments = DatasetMeta.load(root), LoaderConfig(), find_splits(root)["test"]
+    reads: list[int] = []
+    real = hashlib.file_digest
+    monkeypatch.setattr(hashlib, "file_digest", lambda f, name: reads.append(1) or real(f, name))
+    key = cache_key(segments, meta, config)
+    files = len(reads)
+    assert files > 10 and cache_key(segments, meta, config) == key and len(reads) == files  # none read twice
+    graph = sorted((root / "test").glob("*/graphs/*.json"))[3]
+    stat = graph.stat()
+    time.sleep(0.05)  # past the kernel's timestamp grain
+    graph.write_text(graph.read_text().replace('"speed": ', '"speed":', 1).replace("}", " }", 1))
+    os.utime(graph, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    assert graph.stat().st_size == stat.st_size and cache_key(segments, meta, config) != key
+    assert len(reads) == files + 1  # that file alone
+
+
 def _tree_digest(root: Path) -> dict[str, str]:
     import hashlib
 
@@ -111,6 +140,35 @@ def test_two_processes_building_one_cache_at_once(fixture_dataset: Path, tmp_pat
     assert len(folders) == 1 and folders[0].startswith("test-"), folders
     assert (cache / folders[0] / "info.json").exists()
     assert (tmp_path / "0.png").read_bytes() == (tmp_path / "1.png").read_bytes()
+
+
+def test_a_second_builder_of_a_cached_file_waits_for_the_first(tmp_path: Path) -> None:
+    """``build_lock`` (the ONNX cache's): the second builder gets the lock only when the first is done, finds
+    the file there and builds nothing."""
+    import threading
+
+    from tridentnet.files import build_lock
+
+    target, events = tmp_path / "graph.onnx", []
+
+    def builder(name: str) -> None:
+        with build_lock(target):
+            events.append(f"{name} in")
+            if not target.exists():
+                time.sleep(0.3)
+                target.write_text(name)
+                events.append(f"{name} built")
+            events.append(f"{name} out")
+
+    first = threading.Thread(target=builder, args=("a",))
+    first.start()
+    while not events:
+        time.sleep(0.01)
+    second = threading.Thread(target=builder, args=("b",))
+    second.start()
+    first.join()
+    second.join()
+    assert events == ["a in", "a built", "a out", "b in", "b out"] and target.read_text() == "a"
 
 
 def test_a_lost_ctrl_c_still_stops_at_the_next_check() -> None:

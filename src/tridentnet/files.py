@@ -227,6 +227,21 @@ def folder_lock(folder: Path, what: str) -> Iterator[None]:
         os.close(fd)
 
 
+@contextlib.contextmanager
+def build_lock(path: Path) -> Iterator[None]:
+    """Wait for, then hold, the lock on building the cached file ``path`` (``PATH.lock`` beside it, left there):
+    a second process that wants the same file waits for the first and then finds it built, instead of building
+    it at the same time. The kernel's lock (``flock``): a killed holder releases it at once."""
+    import fcntl
+
+    fd = os.open(f"{path}.lock", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
 def die_with_parent(parent: int) -> None:
     """In a pool worker: end when the parent (PID ``parent``) ends, however it ends (``kill -9`` included). Linux
     delivers SIGKILL on the parent's death (``PR_SET_PDEATHSIG``); a thread also checks the parent every second."""

@@ -14,6 +14,7 @@ import os
 import re
 import shutil
 import tempfile
+import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
@@ -52,11 +53,31 @@ def code_digest() -> str:
     return digest.hexdigest()
 
 
+# a file's content hash, read once per process: (path, device, inode, size, mtime, ctime) -> sha256. The inode
+# change time is in the key, and no program can set it: a same-size edit whose mtime was put back (``cp -p``,
+# ``touch -d``) changes it, so a changed file is read again. The kernel stamps files with a clock of a few
+# milliseconds' grain, so a file changed in the last SETTLED_NS is read every time, never remembered
+_FILE_DIGESTS: dict[tuple[str, int, int, int, int, int], bytes] = {}
+SETTLED_NS = 2_000_000_000
+
+
+def _file_digest(path: Path) -> bytes:
+    status = os.stat(regular_file(path, "dataset file"))
+    key = (str(path), status.st_dev, status.st_ino, status.st_size, status.st_mtime_ns, status.st_ctime_ns)
+    if key in _FILE_DIGESTS:
+        return _FILE_DIGESTS[key]
+    with open(path, "rb") as f:
+        digest = hashlib.file_digest(f, "sha256").digest()
+    if time.time_ns() - max(status.st_mtime_ns, status.st_ctime_ns) > SETTLED_NS:
+        _FILE_DIGESTS[key] = digest
+    return digest
+
+
 def cache_key(segments: list[Segment], meta: DatasetMeta, config: LoaderConfig) -> str:
     """Hash of every source file's name and content, the dataset's conventions, the loader config and the code
     that builds caches. Content, not size and mtime: a same-size edit whose mtime was kept (``cp -p``,
-    ``rsync -t``, a restored backup) is seen. Hashing reads every file once per run: for the
-    NominalScenes-sized train split (6,128 samples, 315 MB) 1.1 s warm, 6.7 s from a cold disk cache."""
+    ``rsync -t``, a restored backup) is seen. Hashing reads every file once per process (``_file_digest``): for
+    the NominalScenes-sized train split (6,128 samples, 315 MB) 1.1 s warm, 6.7 s from a cold disk cache."""
     digest = hashlib.sha256()
     header = {"version": CACHE_VERSION, "config": asdict(config), "meta": meta.to_json(), "code": code_digest()}
     digest.update(json.dumps(header, sort_keys=True).encode())
@@ -67,8 +88,7 @@ def cache_key(segments: list[Segment], meta: DatasetMeta, config: LoaderConfig) 
                 continue
             for entry in sorted(os.scandir(path), key=lambda e: e.name):
                 digest.update(f"{segment.name}/{folder}/{entry.name}:".encode("utf-8", "surrogateescape"))
-                with open(regular_file(Path(entry.path), "dataset file"), "rb") as f:
-                    digest.update(hashlib.file_digest(f, "sha256").digest())
+                digest.update(_file_digest(Path(entry.path)))
     return digest.hexdigest()[:16]
 
 

@@ -34,7 +34,7 @@ import torch
 from torch import nn
 
 from tridentnet.errors import TridentError
-from tridentnet.files import user_cache_dir, write_atomic
+from tridentnet.files import build_lock, user_cache_dir, write_atomic
 from tridentnet.models.networks import Generation, SemanticEncoder, TrajectoryGenerator
 
 INPUTS = ("semantic", "plan")
@@ -179,24 +179,26 @@ def onnx_file(net: TrajectoryGenerator, precision: str,
     folder.mkdir(parents=True, exist_ok=True)
     digest = model_digest(net)
     fp32 = folder / f"{digest}-fp32.onnx"
-    if not fp32.exists():
-        write_atomic(fp32, lambda tmp: write_onnx(net, tmp), force=True, what="the ONNX cache")
+    with build_lock(fp32):  # another process exporting the same network: wait for its file
+        if not fp32.exists():
+            write_atomic(fp32, lambda tmp: write_onnx(net, tmp), force=True, what="the ONNX cache")
     if precision == "fp32":
         return fp32
     tag = "helsinki" if calibration is None else _inputs_digest(calibration)
     int8 = folder / f"{digest}-int8-{tag}.onnx"
-    if not int8.exists():
-        if calibration is None:
-            from tridentnet.models.calibration import map_inputs
+    with build_lock(int8):
+        if not int8.exists():
+            if calibration is None:
+                from tridentnet.models.calibration import map_inputs
 
-            calibration = map_inputs(net.config, CALIBRATION_SAMPLES)
-        data = calibration
-        with tempfile.TemporaryDirectory() as tmp:  # the quantiser writes its own scratch files beside it
-            def write(path: Path) -> None:
-                quantise(fp32, Path(tmp) / "q.onnx", data, net.semantic_encoder)
-                Path(tmp, "q.onnx").replace(path)
+                calibration = map_inputs(net.config, CALIBRATION_SAMPLES)
+            data = calibration
+            with tempfile.TemporaryDirectory() as tmp:  # the quantiser writes its own scratch files beside it
+                def write(path: Path) -> None:
+                    quantise(fp32, Path(tmp) / "q.onnx", data, net.semantic_encoder)
+                    Path(tmp, "q.onnx").replace(path)
 
-            write_atomic(int8, write, force=True, what="the ONNX cache")
+                write_atomic(int8, write, force=True, what="the ONNX cache")
     return int8
 
 

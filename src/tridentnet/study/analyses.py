@@ -9,7 +9,8 @@ from typing import Any, cast
 
 import numpy as np
 
-from tridentnet.data.dataset import TrajectoryDataset, open_split
+from tridentnet.data.config import LoaderConfig
+from tridentnet.data.dataset import SplitCache, TrajectoryDataset, open_split
 from tridentnet.errors import TridentError
 from tridentnet.files import read_json
 from tridentnet.generate.samples import SampleConfig
@@ -59,12 +60,26 @@ def data_map(data: Path, map_: str | None) -> tuple[RoadMap, SampleConfig, float
     return road_map, SampleConfig(**config["sample"]), float(config["world"]["margin"])
 
 
+# the junction cases of a test split, found once per process (every run of a data set asks for the same ones):
+# (the split's cache folder, named by its files' content hash; the map's hash; the configs) -> cases
+_CASES: dict[tuple[str, str, SampleConfig, LoaderConfig], list[Case]] = {}
+
+
+def _cases(road_map: RoadMap, data: Path, cache: SplitCache, sample: SampleConfig, loader: LoaderConfig) -> list[Case]:
+    """``find_cases`` of the test split, checked (``check_cases``), once per process."""
+    key = (str(cache.path.resolve()), road_map.sha256, sample, loader)
+    if key not in _CASES:
+        cases, mismatched = find_cases(road_map, data, cache, "test", sample, loader)
+        check_cases(cases, mismatched)
+        _CASES[key] = cases
+    return _CASES[key]
+
+
 def analyse(opened: Opened, data: Path, road_map: RoadMap, sample: SampleConfig, margin: float) -> dict[str, Any]:
     """The worst waypoint's place (the paper's 78 % claim) and plan conditioning, on the test split."""
     predictions = predict(opened.module.net.generate, opened.dataset, opened.resolution)
     loader = loader_for(opened.module.net.config, opened.module.loader_config)
-    cases, mismatched = find_cases(road_map, data, opened.dataset.cache, "test", sample, loader)
-    check_cases(cases, mismatched)
+    cases = _cases(road_map, data, opened.dataset.cache, sample, loader)
     rasters = RasterPlans(road_map, sample, margin) if opened.module.net.config.model == "tridentnet" else None
     return {"worst_waypoint": worst_waypoint(predictions),
             "conditioning": conditioning(opened.module.net.generate, opened.dataset, road_map, cases, sample,
@@ -113,9 +128,7 @@ def figure5_case(cases: list[Case]) -> Case | None:
 def figure5(opened: Opened, data: Path, road_map: RoadMap, sample: SampleConfig) -> tuple[Any, dict[str, Any]]:
     """Figure 5: one junction, its left / straight / right plans, and the trajectory generated under each."""
     loader = loader_for(opened.module.net.config, opened.module.loader_config)
-    cases, mismatched = find_cases(road_map, data, opened.dataset.cache, "test", sample, loader)
-    check_cases(cases, mismatched)
-    case = figure5_case(cases)
+    case = figure5_case(_cases(road_map, data, opened.dataset.cache, sample, loader))
     if case is None:
         return None, {"case": None}
     chunk = [(case, next(b for b in case.branches if b.maneuver == m)) for m in MANEUVERS
