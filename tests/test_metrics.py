@@ -183,6 +183,23 @@ def test_non_finite_predictions_fail_every_metric() -> None:
     assert values["dac_full"].tolist() == [1.0, 0.0] and values["ade_full"][1] == float("inf")
 
 
+def test_per_sample_half_metrics_by_hand() -> None:
+    """ADE_HALF and DAC_HALF per sample (their drive-level intervals come from these): the first 5 of 10
+    waypoints only. A sidewalk cell under waypoint 8 fails DAC_FULL, not DAC_HALF."""
+    from tridentnet.metrics.report import per_sample
+
+    semantic = torch.full((2, 400, 400), int(SemanticClass.ROAD), dtype=torch.uint8)
+    gt = torch.stack([torch.arange(1, 11) * 3.0, torch.zeros(10)], -1).expand(2, 10, 2)  # straight, 3 m apart
+    pred = gt.clone()
+    pred[0, :, 1] = torch.arange(10.0)  # waypoint i is i metres left of the truth
+    pred[1, 7] = torch.tensor([24.0, 0.0])  # waypoint 8 at 24 m ahead: row 200 - 120 = 80
+    semantic[1, 80, 200] = SemanticClass.SIDEWALK
+    values = per_sample(pred, gt, semantic, 0.2)
+    assert values["ade_half"][0] == pytest.approx((0 + 1 + 2 + 3 + 4) / 5)
+    assert values["ade_full"][0] == pytest.approx(4.5) and values["ade_half"][1] == 0.0
+    assert values["dac_full"].tolist() == [1.0, 0.0] and values["dac_half"].tolist() == [1.0, 1.0]
+
+
 def test_bootstrap_resamples_whole_drives() -> None:
     from tridentnet.metrics.report import bootstrap_ci
 

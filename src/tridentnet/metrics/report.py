@@ -11,20 +11,22 @@ import torch
 
 from tridentnet.metrics.functional import displacement_errors, drivable_area_compliance
 
-PER_SAMPLE = ("ade_full", "fde", "mde", "dac_full")
+PER_SAMPLE = ("ade_full", "ade_half", "fde", "mde", "dac_full", "dac_half")
 TURNS = ("left_turn", "right_turn", "sharp_left_turn", "sharp_right_turn")
 WRONG_SIDE_MIN_M = 2.0  # a turn counts for the wrong-side rate when the truth ends this far to one side
 
 
 def per_sample(pred: torch.Tensor, gt: torch.Tensor, semantic: torch.Tensor,
                resolution: float) -> dict[str, np.ndarray]:
-    """ade_full, fde, mde (metres) and dac_full (0/1) per sample, (B,) each; non-finite predictions fail all."""
+    """ade_full, ade_half, fde, mde (metres), dac_full and dac_half (0/1) per sample, (B,) each; non-finite
+    predictions fail all."""
     finite = torch.isfinite(pred).all(-1).all(-1)
     errors = displacement_errors(torch.where(torch.isfinite(pred), pred, torch.zeros_like(pred)), gt)
-    dac, _ = drivable_area_compliance(pred, semantic, resolution)
+    dac, dac_half = drivable_area_compliance(pred, semantic, resolution)
     out = {k: torch.where(finite, errors[k], torch.full_like(errors[k], math.inf)).cpu().numpy()
-           for k in ("ade_full", "fde", "mde")}
+           for k in ("ade_full", "ade_half", "fde", "mde")}
     out["dac_full"] = (dac & finite).cpu().double().numpy()
+    out["dac_half"] = (dac_half & finite).cpu().double().numpy()
     out["final_y"] = pred[:, -1, 1].cpu().double().numpy()  # lateral end point, for the wrong-side rate
     return out
 

@@ -224,8 +224,9 @@ def write_report(root: Path, specs: dict[str, Any], reports: dict[str, dict[str,
              "## The paper's claims", "", "| claim | verdict | evidence |", "|---|---|---|"]
     lines += [f"| {c['claim']} | **{c['verdict']}** | {c['evidence']} |" for c in judged]
     lines += ["", "Rule: a difference smaller than its noise (the seeds' spread of the difference; with one seed "
-              "each, half the mean width of the two drive-level intervals) is a tie; ADE_HALF and DAC_HALF have no "
-              "drive-level interval, so with one seed they are not judged; a claim holds when every column it "
+              "each, half the mean width of the two drive-level intervals) is a tie; a column without a drive-level "
+              "interval (ADE_HALF and DAC_HALF of an evaluation made before they had one) is not judged with one "
+              "seed; a claim holds when every column it "
               "names comes out its way, does not hold when one comes out the other way, and cannot be told when "
               "the only misses are ties or columns not judged.", "", "## The experiment files, as run", "",
               *_files(specs), ""]

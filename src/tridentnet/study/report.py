@@ -129,7 +129,8 @@ UNJUDGED = "not judged (one seed, no interval)"
 
 def better(a: dict[str, Any], b: dict[str, Any], column: str) -> str:
     """'better', 'worse' or 'tie' for a against b on a column: a difference smaller than its noise is a tie. A
-    column with one seed and no drive-level interval (ADE_HALF, DAC_HALF) has no noise to judge by: UNJUDGED."""
+    column with one seed and no drive-level interval (ADE_HALF and DAC_HALF of evaluations written before they had
+    one) has no noise to judge by: UNJUDGED."""
     delta, noise = difference(a, b, column)
     if math.isinf(noise):
         return UNJUDGED
