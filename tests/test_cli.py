@@ -52,13 +52,15 @@ def test_train_writes_checkpoints_logs_and_weights(trained: Path) -> None:
 
 
 def test_resume_continues_from_a_checkpoint(trained: Path, fixture_dataset: Path, shared_cache: Path,
-                                             tmp_path: Path) -> None:
+                                             tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     code = main(["train", "--data", str(fixture_dataset), "--out", str(tmp_path), "--epochs", "3",
                  "--accelerator", "cpu", "--devices", "1", "--limit-train-batches", "2", "--cache-dir",
                  str(shared_cache), "--resume", str(trained / "checkpoints" / "last.ckpt")])
     assert code == 0
     last = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=False)
     assert last["global_step"] == 2 * 3 + 2  # two resumed epochs of 3 steps, then one of 2
+    progress = [line for line in capsys.readouterr().err.splitlines() if line.startswith("epoch ")]
+    assert progress[-1].startswith("epoch 3/3, step 8/8, loss ") and progress[-1].endswith("about 0 s left")
 
 
 def test_train_refuses_to_overwrite_a_run(trained: Path, fixture_dataset: Path) -> None:

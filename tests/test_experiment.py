@@ -60,7 +60,8 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     assert err.count(": trained") == 8 and err.count(": reused") == 2  # table 1's runs on the same set as table 2's
     assert "ablations stpf-gps-course seed 0: trained" in err and "Epoch" not in err  # Lightning's is in the logs
     runs = study / "runs" / "intersection-quick"
-    assert "trained 1 epochs" in (runs / "stpf-seed0.log").read_text()
+    log = (runs / "stpf-seed0.log").read_text()  # the run's progress as lines (no progress bar in a file)
+    assert "trained 1 epochs" in log and "epoch 1/1, step 1/1, loss " in log
     table = (study / "paper.md").read_text()
     for row in ("| TridentNet (raster) | 1 |", "| TridentNetV2-STPF | 1 |", "| *paper* | | *1.511*",
                 "| ground truth | 1 | 0.000", "| follow the plan | 1 |", "selection `prior`", "selection `drivable`",

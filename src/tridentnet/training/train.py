@@ -7,6 +7,7 @@ import math
 import os
 import random
 import sys
+import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -165,6 +166,53 @@ class CtrlCCallback(L.Callback):
         self.ctrl_c.restore()
 
 
+def _about(seconds: float) -> str:
+    """A time left, as a person reads it: 45 s, 12 min, 2 h 05 min."""
+    if not math.isfinite(seconds):
+        return "?"
+    minutes = round(seconds / 60)
+    return f"{seconds:.0f} s" if seconds < 60 else f"{minutes} min" if minutes < 60 else \
+        f"{minutes // 60} h {minutes % 60:02d} min"
+
+
+class LineProgress(L.Callback):
+    """Training's progress as plain lines on stderr, where stderr is no terminal (a log file, a batch job's output,
+    each run of ``experiment --jobs``), and the progress bar draws nothing: a line every ``every_s`` seconds and
+    at each epoch's end, from the first process only."""
+
+    def __init__(self, every_s: float = 60.0) -> None:
+        self.every_s = every_s
+        self.total = self.first = 0
+        self.began = self.last = 0.0
+
+    def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self.first = trainer.global_step  # a resumed run counts its speed from here
+        per_epoch = int(trainer.num_training_batches) if math.isfinite(trainer.num_training_batches) else 0
+        self.total = self.first + max(0, (trainer.max_epochs or 1) - trainer.current_epoch) * per_epoch
+        if trainer.max_steps > 0:
+            self.total = min(self.total, trainer.max_steps)
+        self.began = self.last = time.monotonic()
+
+    def on_train_batch_end(self, trainer: L.Trainer, *args: Any, **kwargs: Any) -> None:
+        if time.monotonic() - self.last >= self.every_s:
+            self._line(trainer)
+
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._line(trainer)
+
+    def _line(self, trainer: L.Trainer) -> None:
+        now = self.last = time.monotonic()
+        if not trainer.is_global_zero:
+            return
+        step = trainer.global_step
+        rate = (step - self.first) / (now - self.began) if now > self.began else 0.0
+        left = (self.total - step) / rate if rate > 0 else math.inf
+        loss = trainer.callback_metrics.get("train/loss_step")
+        shown_loss = f", loss {float(loss):.3f}" if loss is not None else ""
+        print(f"epoch {trainer.current_epoch + 1}/{trainer.max_epochs}, step {step}/{self.total}"
+              f"{shown_loss}, {rate:.2f} steps/s, about {_about(left)} left", file=sys.stderr, flush=True)
+
+
 def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | None = None) -> L.Trainer:
     checkpoints = out / "checkpoints"
     # periodic and best: weights and config (46 MB each); last: everything --resume needs (138 MB with Adam state)
@@ -177,6 +225,7 @@ def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | N
                            enable_version_counter=False)
     last = LastCheckpoint(dirpath=checkpoints, filename="last", save_top_k=1, every_n_epochs=1,
                           enable_version_counter=False)
+    terminal = sys.stderr.isatty()  # else plain lines (LineProgress): a progress bar draws nothing in a log file
     return L.Trainer(
         default_root_dir=out,
         max_epochs=config.epochs or 1,  # a length in steps sets it once the data is known (train)
@@ -186,7 +235,9 @@ def build_trainer(out: Path, config: TrainConfig, extra_callbacks: list[Any] | N
         strategy=config.strategy,
         precision=config.precision,
         logger=_loggers(out),
-        callbacks=[periodic, best, last, RandomState(), CtrlCCallback(), *(extra_callbacks or [])],
+        callbacks=[periodic, best, last, RandomState(), CtrlCCallback(), *([] if terminal else [LineProgress()]),
+                   *(extra_callbacks or [])],
+        enable_progress_bar=terminal,
         limit_train_batches=config.limit_train_batches,
         limit_val_batches=config.limit_val_batches,
         log_every_n_steps=config.log_every_n_steps,
