@@ -13,6 +13,7 @@ import json
 import os
 import re
 import shutil
+import stat
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -62,7 +63,13 @@ SETTLED_NS = 2_000_000_000
 
 
 def _file_digest(path: Path) -> bytes:
-    status = os.stat(regular_file(path, "dataset file"))
+    try:
+        status: os.stat_result | None = os.stat(path)  # one stat serves the check and the key
+    except OSError:
+        status = None
+    if status is None or not stat.S_ISREG(status.st_mode):
+        regular_file(path, "dataset file")  # its one clear error
+        status = os.stat(path)
     key = (str(path), status.st_dev, status.st_ino, status.st_size, status.st_mtime_ns, status.st_ctime_ns)
     if key in _FILE_DIGESTS:
         return _FILE_DIGESTS[key]
