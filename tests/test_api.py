@@ -202,7 +202,8 @@ def test_onnx_export_runs_without_this_package(config: ModelConfig | None, autho
 
 def test_a_model_file_loads_and_predicts_without_lightning(model_file: Path, fixture_dataset: Path) -> None:
     """``tridentnet.load`` of a ``.safetensors`` and ``predict`` import no Lightning, and build the network once
-    (the shapes check before it builds one on the meta device: no memory, no weights)."""
+    (the shapes check before it builds one on the meta device: no memory, no weights); nor does reading a dataset
+    (``tridentnet.data``: its DataModule is the training code's)."""
     import subprocess
     import sys
 
@@ -222,6 +223,7 @@ tridentnet.models.io.build_model = networks.build_model
 import tridentnet
 model = tridentnet.load({str(model_file)!r})
 model.predict(tridentnet.read_sample({str(sample)!r}))
+import tridentnet.data.dataset, tridentnet.data.cache, tridentnet.data.info
 print(built.count("cpu"), sorted(m for m in sys.modules if m.split(".")[0] in ("lightning", "pytorch_lightning")))
 """
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)

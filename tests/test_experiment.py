@@ -58,6 +58,9 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     err = capsys.readouterr().err
     assert "experiment: 10 runs, 2 at a time on" in err
     assert err.count(": trained") == 8 and err.count(": reused") == 2  # table 1's runs on the same set as table 2's
+    # a run two tables share is trained by one process, then reused: never two processes in one run folder
+    assert err.index("table1-nominal tridentnet seed 0: trained") < err.index(
+        "table2-intersection tridentnet seed 0: started")
     assert "ablations stpf-gps-course seed 0: trained" in err and "Epoch" not in err  # Lightning's is in the logs
     runs = study / "runs" / "intersection-quick"
     log = (runs / "stpf-seed0.log").read_text()  # the run's progress as lines (no progress bar in a file)

@@ -385,7 +385,6 @@ def cmd_show(*, dir: str, out: str, index: Index = 0, split: str = "test",
 
     from tridentnet.data.config import LoaderConfig
     from tridentnet.data.dataset import TrajectoryDataset, open_split
-    from tridentnet.training.module import load_checkpoint, loader_for
     from tridentnet.viz import render_sample
 
     target = Path(out)
@@ -394,10 +393,14 @@ def cmd_show(*, dir: str, out: str, index: Index = 0, split: str = "test",
     if not target.parent.exists():
         target.parent.mkdir(parents=True)
     check_output(target, "--out", force)
-    module = load_checkpoint(checkpoint) if checkpoint else None
-    if module is not None and selection:
-        module.net.config = dataclasses.replace(module.net.config, selection=selection)
-    loader = loader_for(module.model_config, module.loader_config) if module else LoaderConfig()
+    module, loader = None, LoaderConfig()
+    if checkpoint:
+        from tridentnet.training.module import load_checkpoint, loader_for  # Lightning: only to draw a model
+
+        module = load_checkpoint(checkpoint)
+        if selection:
+            module.net.config = dataclasses.replace(module.net.config, selection=selection)
+        loader = loader_for(module.model_config, module.loader_config)
     cache = open_split(Path(dir), split, loader, Path(cache_dir) if cache_dir else None)
     if len(cache) == 0:
         raise TridentError(f"{dir}/{split}: {cache.why_empty()}")

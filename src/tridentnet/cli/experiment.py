@@ -12,6 +12,7 @@ a folder made by another config is refused. The study can so be carried on over 
 from __future__ import annotations
 
 import contextlib
+import copy
 import hashlib
 import json
 import os
@@ -19,6 +20,7 @@ import re
 import sys
 import tempfile
 import time
+from collections.abc import Iterable
 from importlib.resources import files
 from pathlib import Path
 from typing import Any
@@ -104,16 +106,23 @@ def _same_identity(saved: dict[str, Any], now: dict[str, Any]) -> bool:
 
 def _train_values(spec: dict[str, Any], model: dict[str, Any], seed: int, data: Path, run: Path,
                   cache: Path, quick: dict[str, Any]) -> dict[str, Any]:
-    """The run's train config resolved by the train command itself (recipe defaults, then this config)."""
+    """The run's train config resolved by the train command itself (recipe defaults, then this config); each
+    config once a process (the parser costs ~0.35 s, and a study asks for each run's several times)."""
     model = {k: v for k, v in model.items() if k != "data"}  # a model's own data set is the study's to choose
     config = _merge(_merge(_merge(spec["train"], model), quick), {"trainer": {"seed": seed}})
     config.update(data=str(data), out=str(run), cache_dir=str(cache))
-    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
-        yaml.safe_dump(config, f)
-    try:
-        return resolve(("train",), ["--config", f.name])[1]
-    finally:
-        Path(f.name).unlink()
+    key = json.dumps(config, sort_keys=True)
+    if key not in _RESOLVED:
+        with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
+            yaml.safe_dump(config, f)
+        try:
+            _RESOLVED[key] = resolve(("train",), ["--config", f.name])[1]
+        finally:
+            Path(f.name).unlink()
+    return copy.deepcopy(_RESOLVED[key])  # the caller's to change
+
+
+_RESOLVED: dict[str, dict[str, Any]] = {}  # train configs resolved in this process, by their config's JSON
 
 
 def _evaluated(run: Path) -> bool:
@@ -273,6 +282,13 @@ def _progress(done: int, total: int, job: Job, what: str) -> None:
     print(f"experiment [{done}/{total} done] {name} {label} seed {seed}: {what}", file=sys.stderr, flush=True)
 
 
+def _next_job(queue: list[Job], running: Iterable[Job]) -> Job | None:
+    """The first queued job whose run folder no running job holds: two tables may share a run (the same config
+    on the same data), which is trained once and then reused, never by two processes at once."""
+    busy = {job[4] for job in running}
+    return next((job for job in queue if job[4] not in busy), None)
+
+
 def _run_jobs(jobs: list[Job], cache: Path, map_: str | None, workers: int) -> None:
     """Every job, one after another in this process, or (``workers`` > 1) the complete ones here and the others
     ``workers`` at a time in spawned processes, each on its share of the cores; a progress line as each starts
@@ -307,10 +323,10 @@ def _run_jobs(jobs: list[Job], cache: Path, map_: str | None, workers: int) -> N
         running: dict[Future[str], Job] = {}
         queue = list(parallel)
         while queue or running:
-            while queue and len(running) < workers:
-                job = queue.pop(0)
-                _progress(done, total, job, f"started, {job[4]}")
-                running[pool.submit(_logged_job, *job[3:], cache, map_)] = job
+            while len(running) < workers and (ready := _next_job(queue, running.values())) is not None:
+                queue.remove(ready)
+                _progress(done, total, ready, f"started, {ready[4]}")
+                running[pool.submit(_logged_job, *ready[3:], cache, map_)] = ready
             finished, _ = wait(running, return_when=FIRST_COMPLETED)
             for future in finished:
                 job = running.pop(future)

@@ -21,7 +21,6 @@ from lightning.pytorch.loggers import CSVLogger, Logger
 
 from tridentnet.config import from_dict, to_dict
 from tridentnet.data.config import LoaderConfig
-from tridentnet.data.dataset import TrajectoryDataModule
 from tridentnet.data.meta import DatasetMeta, check_geometry
 from tridentnet.errors import TridentError
 from tridentnet.files import LOCK_FILE, folder_lock, is_empty_folder, shown, write_json
@@ -29,6 +28,7 @@ from tridentnet.interrupts import CtrlC
 from tridentnet.models import ModelConfig
 from tridentnet.models.io import save_model
 from tridentnet.training.config import AugmentConfig, OptimConfig, TrainConfig, recipe_augment, recipe_optim
+from tridentnet.training.datamodule import TrajectoryDataModule
 from tridentnet.training.module import TrajectoryModule, loader_for, read_checkpoint
 from tridentnet.version import __version__
 
