@@ -73,7 +73,9 @@ def test_compiled_paths_match_the_eager_model(net, precision: str, backend: str,
     with torch.no_grad():
         want = big.generate(batch)
     assert want.means.abs().max() > 5.0
-    with torch.compiler.config.patch(force_disable_caches=True):  # compile here: a cached kernel is never timed
+    # autotune with caches off: a cached kernel is never timed, and its tables are what stderr must not show;
+    # plain compile may take Inductor's cached kernels (keyed by the graph and torch's version: ~40 s saved)
+    with torch.compiler.config.patch(force_disable_caches=backend == "autotune"):
         got = fast(batch["semantic"], batch["plan"])
     np.testing.assert_allclose(got.means.numpy(), want.means.numpy(), atol=metres)
     assert "AUTOTUNE" not in capfd.readouterr().err
