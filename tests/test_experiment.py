@@ -101,17 +101,23 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     for entry in stopped.iterdir():  # first epoch leaves it: no checkpoint yet, only the run's record and logs
         if entry.name not in ("run.json", "logs"):
             shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
-    assert main([*args, "--only", "ablations"]) == 0  # one file's runs, and a report of every finished run
-    err = capsys.readouterr().err
-    assert err.count(": reused") == 3 and "stopped before its first checkpoint; trained from the start" in err
+    assert main([*args, "--only", "ablations", "--models", "nope"]) == 2  # a label none of the files has
+    assert "--models nope: the files chosen have stpf-gps-course, " in capsys.readouterr().err
+    assert main([*args, "--only", "ablations", "--models", "stpf-gps-course"]) == 0  # one model of one file's
+    err = capsys.readouterr().err  # runs, and a report of every finished run
+    assert ": reused" not in err and "stopped before its first checkpoint; trained from the start" in err
     assert "ablations stpf-gps-course seed 0: trained" in err
     report = (study / "REPORT.md").read_text()
     assert "| TridentNet (raster) | 1 |" in report and "| base: stpf | 1 |" in report and "![Figure 5]" in report
     (study / "REPORT.md").unlink()
-    assert main([*args, "--report-only"]) == 0  # trains nothing, reports what is finished
+    for run in ("tridentnet-seed0", "stpf-seed0"):  # the figures' runs, carried here without their checkpoints
+        shutil.rmtree(runs / run / "checkpoints")
+    figure4 = (study / "figure4.png").read_bytes()
+    assert main([*args, "--report-only"]) == 0  # trains nothing, reports what is finished, keeps the figures
     assert ": reused" not in capsys.readouterr().err
     again = (study / "REPORT.md").read_text()  # the same report but for its wall-time line
     assert again.split("## What simulated")[1] == report.split("## What simulated")[1]
+    assert (study / "figure4.png").read_bytes() == figure4
     assert main(["experiment", "paper", "--out", str(tmp_path / "empty"), "--report-only"]) == 2
     assert "no finished run of the study yet" in capsys.readouterr().err
     stamp["train"]["trainer"]["seed"] = 7  # a run folder made by another config is never trained over

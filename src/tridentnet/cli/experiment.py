@@ -168,12 +168,17 @@ def _run(values: dict[str, Any], run: Path, data: Path, cache: Path) -> str:
     return state
 
 
-def _best(run: Path) -> Path:
-    """The run's best checkpoint, as its training summary names it (a resumed run's Lightning may have written
-    best-v1.ckpt beside an older best.ckpt); RUN/checkpoints/best.ckpt for a summary without one."""
+def _best_name(run: Path) -> str:
+    """The file name of the run's best checkpoint, as its training summary names it (a resumed run's Lightning may
+    have written best-v1.ckpt beside an older best.ckpt); best.ckpt for a summary without one."""
     summary = run / "summary.json"
     named = read_json(summary, "the run's summary").get("best_checkpoint") if summary.is_file() else None
-    path = run / "checkpoints" / Path(named).name if named else run / "checkpoints" / "best.ckpt"
+    return Path(named).name if named else "best.ckpt"
+
+
+def _best(run: Path) -> Path:
+    """The run's best checkpoint, RUN/checkpoints/``_best_name``."""
+    path = run / "checkpoints" / _best_name(run)
     if not path.is_file():
         raise TridentError(f"{run}: no best checkpoint ({path.name} is missing)")
     return path
@@ -358,18 +363,25 @@ def _oracle(root: Path, data: Path, cache: Path, map_: str | None) -> dict[str, 
     return result
 
 
+def _made_from(run: Path) -> list[str]:
+    """What a finished run's figures are drawn from: its folder, the SHA-256 of its identity and the name of its
+    best checkpoint. A finished run never changes, so figures kept for it stay its figures even where its
+    checkpoints were not kept (a study carried to another machine with its reports only)."""
+    stamp = run.with_name(run.name + ".json")
+    return [str(run), hashlib.sha256(stamp.read_bytes()).hexdigest(), _best_name(run)]
+
+
 def _figures(root: Path, table: str, data: Path, runs: dict[str, Path], cache: Path,
              map_: str | None) -> dict[str, Any]:
     """Figures 4 and 5 from the seed-0 runs of one table (Figure 5: its STPF run), as OUT/figure4.png and
     OUT/figure5.png, and what they show."""
     from tridentnet.study.analyses import data_map, figure4, figure5, open_run
 
-    checkpoints = {name: _best(path) for name, path in runs.items()}
-    made_from = {name: [str(c), c.stat().st_size, c.stat().st_mtime_ns] for name, c in checkpoints.items()}
-    kept = root / "figures.json"  # the figures of these very checkpoints are drawn already
+    made_from = {name: _made_from(path) for name, path in runs.items()}
+    kept = root / "figures.json"  # the figures of these very runs are drawn already (their checkpoints may be gone)
     if kept.is_file() and read_json(kept, "the figures").get("made_from") == made_from:
         return read_json(kept, "the figures")
-    opened = {name: open_run(c, data, cache) for name, c in checkpoints.items()}
+    opened = {name: open_run(_best(path), data, cache) for name, path in runs.items()}
     shown: dict[str, Any] = {"table": table, "made_from": made_from}
     image, shown["figure4"] = figure4(opened)
     if image is not None:
@@ -416,8 +428,8 @@ def _finished(root: Path, sets: dict[str, Any], quick: bool, map_: str | None, q
 
 @command()
 def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
-                         only: list[str] | None = None, map: str | None = None, report_only: bool = False,
-                         jobs: Jobs = 1) -> None:
+                         only: list[str] | None = None, models: list[str] | None = None, map: str | None = None,
+                         report_only: bool = False, jobs: Jobs = 1) -> None:
     """
     Args:
         out: the study's folder: data/, runs/, the tables (paper.md, paper.json), REPORT.md and the figures
@@ -425,6 +437,8 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
         quick: a few hundred samples and a few steps per run: tries the whole pipeline in minutes (no numbers
             to keep)
         only: these experiment files only, comma-separated (table1-nominal, table2-intersection, ablations)
+        models: train these models of those files only, by their labels, comma-separated (tridentnet, stpf, ...):
+            the short runs first, say, where a session may end before the long ones do
         map: generate the data sets from this OSM file instead of the embedded Helsinki map
         report_only: train nothing: write the report from the runs finished so far (while another invocation
             trains, say)
@@ -443,7 +457,12 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
         if name not in STUDY_FILES:
             raise TridentError(f"--only {name}: choose among {', '.join(STUDY_FILES)}")
     specs = {name: _spec(name) for name in names}
-    todo = [(name, label, seed) for name in names for label in specs[name]["models"]
+    labels = {label for name in names for label in specs[name]["models"]}
+    chosen = [m for item in models for m in item.split(",") if m] if models else sorted(labels)
+    for label in chosen:
+        if label not in labels:
+            raise TridentError(f"--models {label}: the files chosen have {', '.join(sorted(labels))}")
+    todo = [(name, label, seed) for name in names for label in specs[name]["models"] if label in chosen
             for seed in range(1 if quick else specs[name].get("seeds", seeds))] if not report_only else []
     cache = root / "cache"
     planned: list[Job] = []
