@@ -126,7 +126,7 @@ def test_cache_is_reused_and_invalidated(tmp_path: Path, cache_dir: Path) -> Non
     hand_dataset(tmp_path)
     first = open_split(tmp_path, "train", LoaderConfig(), cache_dir).path
     again = open_split(tmp_path, "train", LoaderConfig(), cache_dir).path
-    assert first == again and len(list(cache_dir.iterdir())) == 1
+    assert first == again and [p.name for p in cache_dir.iterdir() if p.is_dir()] == [first.name]
     other = open_split(tmp_path, "train", LoaderConfig(spacing=2.0), cache_dir).path
     assert other != first
     (tmp_path / "train" / "drive" / "graphs" / "3.json").write_text(

@@ -127,8 +127,8 @@ def test_a_killed_generate_reruns_to_the_same_bytes(tmp_path: Path) -> None:
 
 
 def test_two_processes_building_one_cache_at_once(fixture_dataset: Path, tmp_path: Path) -> None:
-    """Both finish, and one complete cache is left (each builds in its own temporary folder and renames it into
-    place; the second rename finds the first's and keeps it)."""
+    """Both finish, and one complete cache is left: the second waits on the first's lock and reads its cache (the
+    two runs of a study's ``--jobs 2`` on a new data set built its 2 GB cache twice at once, each at half speed)."""
     cache = tmp_path / "cache"
     run = [sys.executable, "-m", "tridentnet.cli", "show", str(fixture_dataset), "--split", "test",
            "--cache-dir", str(cache)]
@@ -136,8 +136,9 @@ def test_two_processes_building_one_cache_at_once(fixture_dataset: Path, tmp_pat
                               stderr=subprocess.PIPE, text=True) for i in range(2)]
     results = [p.communicate(timeout=300) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], [err for _, err in results]
-    folders = sorted(p.name for p in cache.iterdir())
+    folders = sorted(p.name for p in cache.iterdir() if p.is_dir())
     assert len(folders) == 1 and folders[0].startswith("test-"), folders
+    assert sorted(p.name for p in cache.iterdir() if not p.is_dir()) == [f"{folders[0]}.lock"]
     assert (cache / folders[0] / "info.json").exists()
     assert (tmp_path / "0.png").read_bytes() == (tmp_path / "1.png").read_bytes()
 

@@ -3,7 +3,8 @@ the code that builds it.
 
 A cache folder ``<cache_dir>/<split>-<hash>/`` holds one ``.npy`` per field (read with mmap) and
 ``info.json``. It is written to a temporary folder and renamed into place, so a half-built cache is never
-mistaken for a complete one.
+mistaken for a complete one; a process that wants a cache another is building waits for it (``files.build_lock``,
+``<split>-<hash>.lock`` beside it) instead of building it too.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from tridentnet.data.config import LoaderConfig
 from tridentnet.data.layout import Segment, read_routed, read_semantic
 from tridentnet.data.meta import DatasetMeta
 from tridentnet.data.scan import SplitScan, scan_segments
-from tridentnet.files import pid_alive, pool_worker_init, regular_file, user_cache_dir
+from tridentnet.files import build_lock, pid_alive, pool_worker_init, regular_file, user_cache_dir
 
 CACHE_VERSION = 2  # 2: maneuver and junction labels
 _CHUNK = 64
@@ -168,10 +169,19 @@ def build_cache(root: Path, split: str, segments: list[Segment], meta: DatasetMe
     if (final / "info.json").exists():
         return final
     final.parent.mkdir(parents=True, exist_ok=True)
-    remove_abandoned(final.parent)
+    with build_lock(final):  # a second process asking for the same cache (two runs of a study) waits, then reads it
+        if (final / "info.json").exists():
+            return final
+        remove_abandoned(final.parent)
+        return _build(root, split, segments, meta, config, final, workers)
+
+
+def _build(root: Path, split: str, segments: list[Segment], meta: DatasetMeta, config: LoaderConfig, final: Path,
+           workers: int) -> Path:
+    """``build_cache``'s work, with its lock held: scan, write to a temporary folder, rename it into place."""
     scan = scan_segments(segments, meta.conventions, config)
     workers = workers or min(os.cpu_count() or 1, 8)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{split}-{key}-pid{os.getpid()}-", dir=final.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}-pid{os.getpid()}-", dir=final.parent))  # .<split>-<key>-pid
     try:
         _write_scan(tmp, scan, config)
         seg_paths = [segments[s] for s in scan.segment]
@@ -201,7 +211,7 @@ def build_cache(root: Path, split: str, segments: list[Segment], meta: DatasetMe
         (tmp / "info.json").write_text(json.dumps(info))
         try:
             os.replace(tmp, final)
-        except OSError:  # another process finished the same cache first
+        except OSError:  # a builder without the lock (an older version) finished the same cache first
             if not (final / "info.json").exists():
                 raise
     finally:
