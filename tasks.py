@@ -16,7 +16,6 @@ import os
 import shutil
 import subprocess
 import sys
-import sysconfig
 import venv
 from pathlib import Path
 
@@ -34,9 +33,15 @@ DEMO_RUN = ROOT / "runs" / "helsinki-stpf"
 HEADLINE = ("ade_full", "fde", "mde", "dac_full")
 
 
+# the processes started here may write bytecode into .venv and the source tree (both .gitignore'd, both this
+# project's): where PYTHONDONTWRITEBYTECODE is set, as on this project's machines, each process of the suite would
+# compile all it imports again (torch, Lightning, ...: ~10 s a process)
+ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+
 def run(*args: str | Path) -> None:
     print("+", " ".join(str(a) for a in args), flush=True)
-    result = subprocess.run([str(a) for a in args], cwd=ROOT)
+    result = subprocess.run([str(a) for a in args], cwd=ROOT, env=ENV)
     if result.returncode:
         sys.exit(result.returncode)
 
@@ -52,15 +57,10 @@ def setup() -> None:
         print(f"creating {VENV}", flush=True)
         venv.create(VENV, with_pip=True)
     run(PY, "-m", "pip", "install", "--quiet", "--upgrade", "pip")
-    # pip byte-compiles every file it installs one by one (~45 s of the ~95 s on two cores); compileall does the
-    # same on every core (~34 s). Not skipped: where PYTHONDONTWRITEBYTECODE is set, each process of the suite would
-    # compile what it imports again (~15 s a process). compileall's exit status is ignored, as pip ignores the same
-    # errors (files of the installed packages written for other Python versions)
+    # --no-compile: pip byte-compiles every file it installs one by one (~45 s of the ~95 s on two cores), and
+    # compileall all 11,500 on every core still took 32 s; what the project imports is ~2,900 of them, compiled by
+    # the first process that imports each (~10 s once) because ENV lets this project's processes write bytecode
     run(PY, "-m", "pip", "install", "--quiet", "--no-compile", "-e", f"{ROOT}[dev]")
-    site = sysconfig.get_path("purelib", vars={"base": str(VENV), "platbase": str(VENV)})
-    print(f"+ {PY} -m compileall -q -j 0 {site}", flush=True)
-    subprocess.run([str(PY), "-m", "compileall", "-q", "-j", "0", site], cwd=ROOT, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL)
     stamp.write_text(want)
 
 
@@ -113,9 +113,9 @@ def test_job(extra: list[str]) -> None:
     run(PY, "-m", "ruff", "check", "src", "tests")
     run(BIN / "lint-imports")
     print(f"+ {PY} -m mypy (in the background)", flush=True)
-    mypy = subprocess.Popen([str(PY), "-m", "mypy"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
-    tests = subprocess.run([str(PY), "-m", "pytest", *parallel()], cwd=ROOT)
+    mypy = subprocess.Popen([str(PY), "-m", "mypy"], cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    tests = subprocess.run([str(PY), "-m", "pytest", *parallel()], cwd=ROOT, env=ENV)
     types = mypy.communicate()[0]
     print(types.strip(), flush=True)
     if mypy.returncode:
