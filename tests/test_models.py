@@ -261,3 +261,36 @@ def test_dropout_acts_in_training_only_and_adds_no_weights() -> None:
     assert not torch.equal(first, second)
     a.train()
     assert torch.equal(a(batch)["loss"], a(batch)["loss"])  # without dropout the training loss is deterministic
+
+
+def test_the_conv_stacks_train_channels_last_with_the_values_of_a_plain_nchw_stack() -> None:
+    """While training, the raster reaches the first conv channels-last (its faster layout for oneDNN); its
+    embedding and weight gradients equal those of a plain NCHW run of the same layers, written out here."""
+    import dataclasses
+
+    import torch.nn.functional as F
+
+    config = dataclasses.replace(ModelConfig(), model="tridentnet")
+    torch.manual_seed(0)
+    encoder = build_model(config).plan_encoder.train()
+    seen: list[bool] = []
+    encoder.convs[0].register_forward_pre_hook(
+        lambda _, args: seen.append(args[0].is_contiguous(memory_format=torch.channels_last)))
+    raster = torch.randint(0, 256, (4, 3, config.raster_size, config.raster_size), dtype=torch.uint8)
+    got = encoder(raster)  # (4, out_dim)
+    got.square().sum().backward()
+    got_grads = [p.grad.clone() for p in encoder.parameters()]
+    encoder.zero_grad()
+    x = encoder.normalise(raster).contiguous()  # the reference: NCHW throughout, layer by layer
+    for layer in encoder.convs:
+        x = F.conv2d(x, layer.weight, layer.bias, stride=layer.stride) if isinstance(layer, torch.nn.Conv2d) \
+            else F.leaky_relu(x)
+    want = F.leaky_relu(F.linear(x.flatten(1), encoder.fc.weight, encoder.fc.bias))
+    want.square().sum().backward()
+    assert seen == [True]
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+    for got_grad, p in zip(got_grads, encoder.parameters(), strict=True):
+        torch.testing.assert_close(got_grad, p.grad, rtol=1e-4, atol=1e-4)
+    encoder.eval()
+    encoder(raster)
+    assert seen == [True, False]  # inference keeps the layout it is given

@@ -41,7 +41,12 @@ class ConvEncoder(nn.Module):
         return (x - self.mean) / self.std
 
     def embed(self, x: torch.Tensor) -> torch.Tensor:
-        """Normalised input (B, C, input_size, input_size) -> embedding (B, out_dim)."""
+        """Normalised input (B, C, input_size, input_size) -> embedding (B, out_dim). While training the convs
+        read it channels-last (NHWC in memory, the same values): oneDNN's convolutions and their backward ran a
+        raster-model training step 1.14x faster so on AVX2 (docs/decisions.md, Training); inference keeps the
+        layout it is given, which the traced and exported paths were measured with."""
+        if self.training:
+            x = x.contiguous(memory_format=torch.channels_last)
         x = self.convs(x).flatten(1)  # (B, 64 * 11 * 11)
         if self.config.dropout > 0:
             x = F.dropout(x, self.config.dropout, training=self.training)
