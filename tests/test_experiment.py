@@ -97,6 +97,7 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     assert main(args) == 0  # again: every run reused, nothing trained
     err = capsys.readouterr().err
     assert err.count(": reused") == 10 and "[6/10 done] table2-intersection stpf seed 0: reused" in err
+    _published_and_carried_to_a_new_folder(study, args, tmp_path, capsys)
     stopped = study / "runs" / "intersection-headings-quick" / "stpf-gps-course-seed0"  # as a Ctrl-C in its
     for entry in stopped.iterdir():  # first epoch leaves it: no checkpoint yet, only the run's record and logs
         if entry.name not in ("run.json", "logs"):
@@ -128,3 +129,44 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     assert len(errors) == 1 and "Traceback" not in err  # the progress lines, then the one error
     assert "made by another config or data" in errors[0] and "nothing removed" in errors[0]
     assert (runs / "stpf-seed0" / "eval-prior.json").is_file()
+
+
+def _published_and_carried_to_a_new_folder(study: Path, args: list[str], tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """--publish copies the report and the finished runs' reports, no checkpoint; --restore into a new folder
+    (another machine) gives those runs back as finished, and the same report with the same figures from them."""
+    published, carried = tmp_path / "published", tmp_path / "carried"
+    assert main([*args, "--report-only", "--publish", str(published)]) == 0
+    assert "published the report and 8 finished runs' reports to" in capsys.readouterr().out
+    run = published / "runs" / "intersection-quick" / "stpf-seed0"
+    assert sorted(p.name for p in run.iterdir()) == ["analysis.json", "eval-drivable.json", "eval-prior.json",
+                                                     "identity.json", "run.json", "summary.json", "wall.json"]
+    stamp = study / "runs" / "intersection-quick" / "stpf-seed0.json"
+    assert (run / "identity.json").read_bytes() == stamp.read_bytes()
+    assert sorted(p.name for p in (published / "data").iterdir()) == [
+        "intersection-headings-quick.meta.json", "intersection-quick.meta.json"]
+    assert not list(published.rglob("*.ckpt")) and (published / "REPORT.md").is_file()
+    new = ["experiment", "paper", "--out", str(carried), *args[4:], "--restore", str(published)]
+    assert main([*new, "--report-only"]) == 0  # the data sets made again, nothing trained
+    err = capsys.readouterr().err
+    assert "restored 8 finished runs from" in err and "(0 were here already)" in err and ": trained" not in err
+    here, there = ((folder / "REPORT.md").read_text().split("## What simulated")[1] for folder in (study, carried))
+    assert here == there
+    assert (carried / "figure4.png").read_bytes() == (study / "figure4.png").read_bytes()
+    assert not list(carried.rglob("*.ckpt"))
+    assert main([*new, "--report-only"]) == 0  # again: nothing to restore
+    assert "restored 0 finished runs from" in capsys.readouterr().err
+    identity = run / "identity.json"
+    original = identity.read_bytes()
+    identity.write_text(original.decode().replace('"seed": 0', '"seed": 5'))
+    before = sorted(str(p) for p in carried.rglob("*"))
+    assert main([*new, "--report-only"]) == 2  # another run under a name the folder has: nothing copied
+    assert "another run than the one published in" in capsys.readouterr().err
+    assert sorted(str(p) for p in carried.rglob("*")) == before
+    identity.write_bytes(original)
+    meta = published / "data" / "intersection-quick.meta.json"
+    meta.write_text(meta.read_text().replace('"seed": ', '"seed":  '))
+    assert main([*new, "--report-only"]) == 2
+    assert "is not the one the restored runs were made on" in capsys.readouterr().err
+    assert main(["experiment", "paper", "--out", str(tmp_path / "none"), "--restore", str(tmp_path)]) == 2
+    assert "no published run there" in capsys.readouterr().err

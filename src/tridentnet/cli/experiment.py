@@ -93,8 +93,11 @@ def _identity(values: dict[str, Any], data: Path) -> dict[str, Any]:
 
 
 def _same_identity(saved: dict[str, Any], now: dict[str, Any]) -> bool:
-    """The saved identity is this run's: equal, but for keys added since (ADDED_LATER) at their old value."""
-    now = json.loads(json.dumps(now))
+    """The saved identity is this run's: equal, but for keys added since (ADDED_LATER) at their old value, and
+    for where the data set lies (the study's folder may move: the data's identity is its meta.json's hash)."""
+    now, saved = json.loads(json.dumps(now)), json.loads(json.dumps(saved))
+    for identity in (now, saved):
+        identity.get("train", {}).pop("data", None)
     for path, value in ADDED_LATER.items():
         here, there = now, saved
         for key in path[:-1]:
@@ -364,11 +367,11 @@ def _oracle(root: Path, data: Path, cache: Path, map_: str | None) -> dict[str, 
 
 
 def _made_from(run: Path) -> list[str]:
-    """What a finished run's figures are drawn from: its folder, the SHA-256 of its identity and the name of its
-    best checkpoint. A finished run never changes, so figures kept for it stay its figures even where its
-    checkpoints were not kept (a study carried to another machine with its reports only)."""
+    """What a finished run's figures are drawn from: its place in the study (SET/RUN), the SHA-256 of its identity
+    and the name of its best checkpoint. A finished run never changes, so figures kept for it stay its figures even
+    where its checkpoints were not kept (a study carried to another machine with its reports only)."""
     stamp = run.with_name(run.name + ".json")
-    return [str(run), hashlib.sha256(stamp.read_bytes()).hexdigest(), _best_name(run)]
+    return [f"{run.parent.name}/{run.name}", hashlib.sha256(stamp.read_bytes()).hexdigest(), _best_name(run)]
 
 
 def _figures(root: Path, table: str, data: Path, runs: dict[str, Path], cache: Path,
@@ -415,8 +418,12 @@ def _finished(root: Path, sets: dict[str, Any], quick: bool, map_: str | None, q
                 if not _evaluated(run):
                     print(f"experiment: {run}: not finished, left out of the report", file=sys.stderr)
                     continue
+                if not (data / "meta.json").is_file():
+                    print(f"experiment: {run}: its data set {data} is not here, left out of the report",
+                          file=sys.stderr)
+                    continue
                 values = _train_values(spec, model, seed, data, run, cache, quick_train)
-                if not (data / "meta.json").is_file() or not _same_identity(
+                if not _same_identity(
                         read_json(stamp, "run identity"), _identity(values, data)):
                     print(f"experiment: {run}: made by another config or data, left out of the report",
                           file=sys.stderr)
@@ -429,7 +436,8 @@ def _finished(root: Path, sets: dict[str, Any], quick: bool, map_: str | None, q
 @command()
 def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
                          only: list[str] | None = None, models: list[str] | None = None, map: str | None = None,
-                         report_only: bool = False, jobs: Jobs = 1) -> None:
+                         report_only: bool = False, jobs: Jobs = 1, restore: str | None = None,
+                         publish: str | None = None) -> None:
     """
     Args:
         out: the study's folder: data/, runs/, the tables (paper.md, paper.json), REPORT.md and the figures
@@ -445,11 +453,22 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
         jobs: runs trained at once, each in its own process on its share of the cores (the data sets, Table 3
             and the report are made with all of them); 2 on two cores: 1.2x (TridentNet) to 1.3x (STPF) the
             steps per second of one run on both
+        restore: first take the finished runs published in this folder (a clone's results/paper: their
+            identities, reports and figures, no checkpoints) as finished runs here: a study carried to a new
+            machine trains only what is left; a data set made here must equal the one they were made on
+        publish: then copy the report and every finished run's identity and reports into this folder (for
+            version control; `--restore` takes them back)
     """
+    from tridentnet.study import carry
     from tridentnet.study.claims import write_report
 
     began = time.perf_counter()
     root = Path(out)
+    source = Path(restore) if restore else None
+    if source is not None:
+        restored, there = carry.restore(root, source)
+        print(f"experiment: restored {restored} finished runs from {source} ({there} were here already)",
+              file=sys.stderr, flush=True)
     sets = _spec("data")
     quick_train = sets["quick"]["train"] if quick else {}
     names = [n for item in only for n in item.split(",") if n] if only else list(STUDY_FILES)
@@ -465,14 +484,29 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
     todo = [(name, label, seed) for name in names for label in specs[name]["models"] if label in chosen
             for seed in range(1 if quick else specs[name].get("seeds", seeds))] if not report_only else []
     cache = root / "cache"
+
+    def made(set_name: str) -> Path:
+        """The data set, generated here once; for restored runs, the one they were made on."""
+        data = _data(root, set_name, sets, quick, map)
+        if source is not None:
+            carry.check_data(data, source)
+        return data
+
     planned: list[Job] = []
     for name, label, seed in todo:  # the data sets first, made here with every core
         spec = specs[name]
         model = spec["models"][label]
-        data = _data(root, model.get("data", spec["data"]), sets, quick, map)
+        data = made(model.get("data", spec["data"]))
         run = root / "runs" / data.name / f"{label}-seed{seed}"
         planned.append((name, label, seed, _train_values(spec, model, seed, data, run, cache, quick_train), run, data))
     _run_jobs(planned, cache, map, jobs)
+    if source is not None:  # the data sets of the restored runs, for the report
+        published = {run.parent.name for run in carry.published_runs(source)}
+        for name in STUDY_FILES:
+            spec = _spec(name)
+            for set_name in {m.get("data", spec["data"]) for m in spec["models"].values()}:
+                if (f"{set_name}-quick" if quick else set_name) in published:
+                    made(set_name)
     # the report holds every finished run of the study on disk, not only this invocation's (--only, --seeds)
     specs, folders = _finished(root, sets, quick, map, quick_train, cache)
     if not folders:
@@ -486,7 +520,7 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
         analyses[name][label].append(_analysis(run, data, cache, map))
         for selection in SELECTIONS:
             reports[name][selection][label].append(read_json(run / f"eval-{selection}.json", "evaluation report"))
-    oracles = {name: _oracle(root, _data(root, specs[name]["data"], sets, quick, map), cache, map)
+    oracles = {name: _oracle(root, made(specs[name]["data"]), cache, map)
                for name in names if name in PAPER_FILES}
     figure_table = next((n for n in FIGURE_TABLES if (n, "stpf", 0) in folders), None)
     figures: dict[str, Any] = {}
@@ -501,3 +535,6 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
     write_report(root, specs, reports, analyses, oracles, figures, table3, seeds=seeds, quick=quick,
                  wall_s=time.perf_counter() - began, folders=folders)
     print(f"wrote {root / 'REPORT.md'}, {root / 'paper.md'} and {root / 'paper.json'}")
+    if publish:
+        count = carry.publish(root, Path(publish), folders.values())
+        print(f"published the report and {count} finished runs' reports to {publish}")
