@@ -56,6 +56,11 @@ def _merge(base: dict[str, Any], more: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _set_folder(name: str, quick: bool) -> str:
+    """The folder name of data set ``name`` under OUT/data (and OUT/runs): ``--quick`` sets apart."""
+    return f"{name}-quick" if quick else name
+
+
 def _data(out: Path, name: str, sets: dict[str, Any], quick: bool, map_: str | None) -> Path:
     """The data set ``name`` under OUT/data, generated once: an existing one is reused if its generator config is
     the one asked for, refused otherwise."""
@@ -69,7 +74,7 @@ def _data(out: Path, name: str, sets: dict[str, Any], quick: bool, map_: str | N
     config = preset_config(options["preset"], options.get("samples"), options["seed"], options["sample_every"],
                            options["warps"], options.get("train_samples"), options.get("raster_heading", "imu"),
                            options.get("plan_heading", "route"))
-    folder = out / "data" / (f"{name}-quick" if quick else name)
+    folder = out / "data" / _set_folder(name, quick)
     if (folder / "meta.json").is_file():
         recorded = read_json(folder / "meta.json", "meta.json").get("generator", {}).get("config")
         try:  # as a config: a field added since is its default, which is what the older generator did
@@ -410,7 +415,7 @@ def _finished(root: Path, sets: dict[str, Any], quick: bool, map_: str | None, q
         spec = _spec(name)
         for label, model in spec["models"].items():
             set_name = model.get("data", spec["data"])
-            data = root / "data" / (f"{set_name}-quick" if quick else set_name)
+            data = root / "data" / _set_folder(set_name, quick)
             stamps = [(int(m.group(1)), path) for path in (root / "runs" / data.name).glob(f"{label}-seed*.json")
                       if (m := re.fullmatch(rf"{re.escape(label)}-seed(\d+)\.json", path.name))]
             for seed, stamp in sorted(stamps):
@@ -505,7 +510,7 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
         for name in STUDY_FILES:
             spec = _spec(name)
             for set_name in {m.get("data", spec["data"]) for m in spec["models"].values()}:
-                if (f"{set_name}-quick" if quick else set_name) in published:
+                if _set_folder(set_name, quick) in published:
                     made(set_name)
     # the report holds every finished run of the study on disk, not only this invocation's (--only, --seeds)
     specs, folders = _finished(root, sets, quick, map, quick_train, cache)
