@@ -114,8 +114,12 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     for run in ("tridentnet-seed0", "stpf-seed0"):  # the figures' runs, carried here without their checkpoints
         shutil.rmtree(runs / run / "checkpoints")
     figure4 = (study / "figure4.png").read_bytes()
+    older = json.loads((study / "oracle-intersection-quick.json").read_text())
+    del older["row"]["ci95"]["ade_half"]  # as older code wrote it: not every column had an interval
+    (study / "oracle-intersection-quick.json").write_text(json.dumps(older))
     assert main([*args, "--report-only"]) == 0  # trains nothing, reports what is finished, keeps the figures
     assert ": reused" not in capsys.readouterr().err
+    assert json.loads((study / "oracle-intersection-quick.json").read_text()) == oracle  # made again, the same
     again = (study / "REPORT.md").read_text()  # the same report but for its wall-time line
     assert again.split("## What simulated")[1] == report.split("## What simulated")[1]
     assert (study / "figure4.png").read_bytes() == figure4

@@ -356,18 +356,22 @@ def _run_jobs(jobs: list[Job], cache: Path, map_: str | None, workers: int) -> N
 
 
 def _oracle(root: Path, data: Path, cache: Path, map_: str | None) -> dict[str, Any]:
-    """The oracle floor of a data set's test split (``study.oracle``), made once: OUT/oracle-<data>.json."""
+    """The oracle floor of a data set's test split (``study.oracle``), made once: OUT/oracle-<data>.json. A file
+    made by older code, without an interval for every column that is given one today, is made again."""
     from tridentnet.data.config import LoaderConfig
     from tridentnet.data.dataset import open_split
     from tridentnet.maps import resolve_map
+    from tridentnet.metrics.report import PER_SAMPLE
     from tridentnet.study.oracle import oracle
 
     path = root / f"oracle-{data.name}.json"
     if path.is_file():
-        return read_json(path, "the oracle floor")
+        kept = read_json(path, "the oracle floor")
+        if set(PER_SAMPLE) <= set(kept.get("row", {}).get("ci95", {})):
+            return kept
     loader = LoaderConfig()
     result = oracle(data, resolve_map(map_ or "helsinki"), open_split(data, "test", loader, cache), loader)
-    write_json(path, result, what="the oracle floor")
+    write_json(path, result, force=True, what="the oracle floor")  # there is none, or an older one to replace
     return result
 
 
