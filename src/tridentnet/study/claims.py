@@ -215,12 +215,12 @@ def write_report(root: Path, specs: dict[str, Any], reports: dict[str, dict[str,
              "95 % interval.", "", conditioning_table(conditioning), "",
              "![Figure 5](figure5.png)" if (root / "figure5.png").is_file() else "(no test sample before a junction)",
              "", "Figure 5 (rule: of the cases whose junction offers the most of a left, a straight and a right "
-             "branch, the one whose junction is nearest 12 m ahead): " + str(figures.get("figure5")), "",
+             "branch, the one whose junction is nearest 12 m ahead): " + _figure5_caption(figures.get("figure5")), "",
              "## Figure 4: DAC failures", "",
              "![Figure 4](figure4.png)" if (root / "figure4.png").is_file() else "(no DAC failures)", "",
              "Rule: each model's test samples whose trajectory (the prior's arg-max) has the most waypoints on "
-             "sidewalk or vegetation, ties by the larger ADE; both models drawn on every panel. Rows drawn: "
-             + str(figures.get("figure4")), "", "## Ablations", "", _ablation_table(specs, reports),
+             "sidewalk or vegetation, ties by the larger ADE; both models drawn on every panel. Test rows drawn: "
+             + _figure4_caption(figures.get("figure4")), "", "## Ablations", "", _ablation_table(specs, reports),
              "## The paper's claims", "", "| claim | verdict | evidence |", "|---|---|---|"]
     lines += [f"| {c['claim']} | **{c['verdict']}** | {c['evidence']} |" for c in judged]
     lines += ["", "Rule: a difference smaller than its noise (the seeds' spread of the difference; with one seed "
@@ -238,3 +238,20 @@ def _wall(folders: dict[tuple[str, str, int], tuple[Path, Path]]) -> dict[str, A
                 if (run / "wall.json").is_file()]
     return {"runs": len(folders), "recorded": len(recorded),
             "train_h": sum(r.get("train_s", 0.0) for r in recorded) / 3600}
+
+
+def _figure5_caption(shown: dict[str, Any] | None) -> str:
+    """Figure 5's case in words: the test row, the junction's distance, and where each plan's trajectory ends."""
+    if not shown:
+        return "none drawn."
+    ends = "; ".join(f"{plan} ({x:.1f}, {y:.1f})" for plan, (x, y) in zip(shown["plans"], shown["ends_ego"],
+                                                                           strict=True))
+    return (f"test row {shown['case']}, the junction {shown['ahead_m']:.1f} m ahead; where the trajectory generated "
+            f"under each plan ends, in metres in the ego frame (x forward, y left): {ends}.")
+
+
+def _figure4_caption(shown: dict[str, list[int]] | None) -> str:
+    """Figure 4's rows in words: each model's test rows, in the order drawn."""
+    if not shown:
+        return "none."
+    return "; ".join(f"{model}: {', '.join(str(r) for r in rows)}" for model, rows in shown.items()) + "."

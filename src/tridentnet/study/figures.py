@@ -11,7 +11,7 @@ from tridentnet.viz import render_sample
 
 # one colour per model in Figure 4, per commanded branch in Figure 5
 MODEL_COLOURS = ((230, 0, 0), (255, 230, 0))
-BRANCH_COLOURS = {"left": (0, 120, 255), "straight": (230, 0, 230), "right": (255, 120, 0)}
+BRANCH_COLOURS = {"left": (0, 120, 255), "straight": (255, 255, 255), "right": (255, 120, 0)}  # magenta was lost on sidewalks
 SCALE = 1  # panels at the crop's own size (400 px): small PNGs
 
 
