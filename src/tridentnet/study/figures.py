@@ -9,9 +9,9 @@ from PIL import Image, ImageDraw
 from tridentnet.frames import ego_to_image
 from tridentnet.viz import render_sample
 
-# one colour per model in Figure 4, per commanded branch in Figure 5
+# one colour per model in Figure 4, per commanded branch in Figure 5 (straight white: magenta was lost on sidewalks)
 MODEL_COLOURS = ((230, 0, 0), (255, 230, 0))
-BRANCH_COLOURS = {"left": (0, 120, 255), "straight": (255, 255, 255), "right": (255, 120, 0)}  # magenta was lost on sidewalks
+BRANCH_COLOURS = {"left": (0, 120, 255), "straight": (255, 255, 255), "right": (255, 120, 0)}
 SCALE = 1  # panels at the crop's own size (400 px): small PNGs
 
 
