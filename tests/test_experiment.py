@@ -67,7 +67,7 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     assert "trained 1 epochs" in log and "epoch 1/1, step 1/1, loss " in log
     table = (study / "paper.md").read_text()
     for row in ("| TridentNet (raster) | 1 |", "| TridentNetV2-STPF | 1 |", "| *paper* | | *1.511*",
-                "| ground truth | 1 | 0.000", "| follow the plan | 1 |", "selection `prior`", "selection `drivable`",
+                "| ground truth | | 0.000 |", "| follow the plan | | ", "selection `prior`", "selection `drivable`",
                 "# table2-intersection.yaml", "### Table 3", "| TridentNetV2-STPF | 11,482,193 |",
                 "| TridentNet (raster) | 16,771,837 |", "31.5 % fewer parameters (the paper: 31 %)"):
         assert row in table

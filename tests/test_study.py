@@ -13,7 +13,7 @@ import torch
 from tridentnet.generate.samples import SampleConfig, gps_course, plan_graph
 from tridentnet.study.conditioning import _point_along, branches, polyline_distance
 from tridentnet.study.predictions import Predictions, dac_failures, worst_waypoint
-from tridentnet.study.report import comparison, verdict
+from tridentnet.study.report import comparison, table, verdict
 
 
 def test_distance_to_a_polyline_and_a_point_along_it() -> None:
@@ -119,6 +119,22 @@ def test_claim_verdicts_count_a_difference_within_its_noise_as_a_tie() -> None:
     assert comparison(half, {**half, "row": {"ade_half": {"mean": 0.5, "std": None}}}, ("ade_half",)) == {
         "ade_half": "not judged (one seed, no interval)"}
     assert verdict({"ade_half": "not judged (one seed, no interval)"}, {"ade_half": "better"}) == "cannot tell here"
+
+
+def _report(model: float, plan: float) -> dict:
+    scores = {c: model for c in ("ade_full", "ade_half", "fde", "mde", "dac_full", "dac_half")}
+    reference = {c: plan for c in scores}
+    return {"results": {"M": {**scores, "ci95": {c: [model - 0.1, model + 0.1] for c in scores}},
+                        "ground truth": dict(reference), "follow the plan": dict(reference),
+                        "constant velocity": dict(reference)}}
+
+
+def test_a_table_shows_the_seeds_spread_but_none_for_reference_rows_the_runs_agree_on() -> None:
+    lines = table("t", {}, {"m": [_report(1.0, 3.0), _report(2.0, 3.0)]}, "prior").splitlines()
+    assert lines[4].startswith("| M | 2 | 1.500 ± 0.707 [1.40, 1.60] | ")  # sd of (1, 2): sqrt(0.5)
+    assert lines[5] == "| ground truth | | " + " | ".join(["3.000"] * 6) + " |"
+    lines = table("t", {}, {"m": [_report(1.0, 3.0), _report(1.0, 5.0)]}, "prior").splitlines()
+    assert lines[6].startswith("| follow the plan | | 4.000 ± 1.414 | ")  # runs on different test splits show it
 
 
 @pytest.mark.parametrize("inputs", ["plan", "map"])

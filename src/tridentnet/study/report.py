@@ -27,6 +27,14 @@ def cell(values: dict[str, Any] | None, ci: list[list[float]] | None) -> str:
     return text
 
 
+def _reference_cell(values: dict[str, Any] | None) -> str:
+    """A reference row's value: a property of the test split, the same in every run, so no spread is shown
+    unless the runs disagree (they were scored on different test splits, which the sd then shows)."""
+    if values is None:
+        return "-"
+    return cell(values if values["std"] else {**values, "std": None}, None)
+
+
 def model_name(runs: list[dict[str, Any]]) -> str:
     return next(iter(runs[0]["results"]))
 
@@ -57,8 +65,7 @@ def table(title: str, paper: dict[str, Any], reports: Reports, selection: str,
     if first:
         ref = aggregate(first)
         for name in REFERENCE_ROWS:
-            lines.append(f"| {name} | {len(first)} | " + " | ".join(cell(ref[name].get(c), None)
-                                                                    for c in COLUMNS) + " |")
+            lines.append(f"| {name} | | " + " | ".join(_reference_cell(ref[name].get(c)) for c in COLUMNS) + " |")
     if oracle is not None:
         row = oracle["row"]
         cells = [f"{row[c]:.3f}" + (f" [{row['ci95'][c][0]:.2f}, {row['ci95'][c][1]:.2f}]" if c in row["ci95"]
