@@ -13,7 +13,7 @@ import torch
 from tridentnet.generate.samples import SampleConfig, gps_course, plan_graph
 from tridentnet.study.conditioning import _point_along, branches, polyline_distance
 from tridentnet.study.predictions import Predictions, dac_failures, worst_waypoint
-from tridentnet.study.report import comparison, table, verdict
+from tridentnet.study.report import COLUMNS, comparison, table, verdict
 
 
 def test_distance_to_a_polyline_and_a_point_along_it() -> None:
@@ -122,7 +122,7 @@ def test_claim_verdicts_count_a_difference_within_its_noise_as_a_tie() -> None:
 
 
 def _report(model: float, plan: float) -> dict:
-    scores = {c: model for c in ("ade_full", "ade_half", "fde", "mde", "dac_full", "dac_half")}
+    scores = {c: model for c in COLUMNS}
     reference = {c: plan for c in scores}
     return {"results": {"M": {**scores, "ci95": {c: [model - 0.1, model + 0.1] for c in scores}},
                         "ground truth": dict(reference), "follow the plan": dict(reference),
