@@ -81,7 +81,9 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
                  "| stpf-map-only | 1 |", "| stpf-gps-course | 1 |", "| base: stpf | 1 |", "## The paper's claims",
                  "# ablations.yaml", "The raster baseline fails DAC because of IMU heading drift",
                  "m ahead; where the trajectory generated under each plan ends",
-                 "Test rows drawn: TridentNet (raster): "):
+                 "Test rows drawn: TridentNet (raster): ",
+                 "ablation, tridentnet-true-heading against Table 2's tridentnet, seed 0: ",
+                 "ablation, Table 2's stpf, seed 0 against stpf-gps-course: "):
         assert part in report, part
     assert (study / "figure4.png").stat().st_size > 1000 and (study / "figure5.png").stat().st_size > 1000
     assert len(paper["claims"]) == 13 and {c["verdict"] for c in paper["claims"]} <= {

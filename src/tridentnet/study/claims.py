@@ -40,6 +40,9 @@ integrated IMU heading with bias and random-walk drift. What that changes:
 - Helsinki has traffic signals and crossings but no stop signs: STPF's stop/signal code carries signals only."""
 
 
+STPF_BASE = "Table 2's stpf, seed 0"
+
+
 def _commit() -> str:
     try:
         here = Path(__file__).resolve().parent
@@ -56,11 +59,14 @@ def _stats(reports: Reports, label: str, seed0: bool = False) -> dict[str, Any] 
 
 
 def _compare_claim(claim: str, a: dict[str, Any] | None, b: dict[str, Any] | None, want: dict[str, str],
-                   where: str) -> dict[str, Any]:
+                   where: str, names: tuple[str, str] | None = None) -> dict[str, Any]:
+    """``names``: what to call the two sides where the models' names do not tell them apart (an ablation and
+    its base share a model name)."""
     if a is None or b is None:
         return {"claim": claim, "verdict": "cannot tell here", "evidence": f"{where}: not run"}
     got = comparison(a, b)
-    return {"claim": claim, "verdict": verdict(got, want), "evidence": f"{where}, {a['name']} against {b['name']}: "
+    first, second = names or (a["name"], b["name"])
+    return {"claim": claim, "verdict": verdict(got, want), "evidence": f"{where}, {first} against {second}: "
             f"{format_comparison(got)}"}
 
 
@@ -132,16 +138,17 @@ def claims(reports: dict[str, dict[str, Reports]], analyses: dict[str, dict[str,
     ablation = reports.get(ABLATIONS, {}).get("prior", {})
     out.append(_compare_claim("The raster baseline fails DAC because of IMU heading drift: with the true heading "
                               "its DAC_FULL is better", _stats(ablation, "tridentnet-true-heading"),
-                              _stats(base, "tridentnet", seed0=True), {"dac_full": "better"}, "ablation"))
+                              _stats(base, "tridentnet", seed0=True), {"dac_full": "better"}, "ablation",
+                              ("tridentnet-true-heading", "Table 2's tridentnet, seed 0")))
     out.append(_compare_claim("STPF needs its semantic map: without it (plan only) it is worse",
                               _stats(base, "stpf", seed0=True), _stats(ablation, "stpf-plan-only"),
-                              {**ERRORS, "dac_full": "better"}, "ablation"))
+                              {**ERRORS, "dac_full": "better"}, "ablation", (STPF_BASE, "stpf-plan-only")))
     out.append(_compare_claim("STPF needs its plan: without it (map only) it is worse",
                               _stats(base, "stpf", seed0=True), _stats(ablation, "stpf-map-only"), ERRORS,
-                              "ablation"))
+                              "ablation", (STPF_BASE, "stpf-map-only")))
     out.append(_compare_claim("The plan graph is better turned by its matched OSM waypoint than by the GPS course",
                               _stats(base, "stpf", seed0=True), _stats(ablation, "stpf-gps-course"),
-                              {**ERRORS, "dac_full": "better"}, "ablation"))
+                              {**ERRORS, "dac_full": "better"}, "ablation", (STPF_BASE, "stpf-gps-course")))
     return out
 
 
