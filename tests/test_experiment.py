@@ -126,6 +126,7 @@ def test_the_study_runs_once_and_is_reused(tmp_path: Path, monkeypatch: pytest.M
     assert json.loads((study / "oracle-intersection-quick.json").read_text()) == oracle  # made again, the same
     again = (study / "REPORT.md").read_text()  # the same report but for its wall-time line
     assert again.split("## What simulated")[1] == report.split("## What simulated")[1]
+    assert "finished so far, by --report-only)" in again and "by --report-only" not in report
     assert (study / "figure4.png").read_bytes() == figure4
     assert main(["experiment", "paper", "--out", str(tmp_path / "empty"), "--report-only"]) == 2
     assert "no finished run of the study yet" in capsys.readouterr().err

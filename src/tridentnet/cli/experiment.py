@@ -542,7 +542,7 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
         figures = _figures(root, figure_table, folders[(figure_table, "stpf", 0)][1], runs, cache, map)
     table3 = _table3(root, quick)
     write_report(root, specs, reports, analyses, oracles, figures, table3, seeds=seeds, quick=quick,
-                 wall_s=time.perf_counter() - began, folders=folders)
+                 wall_s=time.perf_counter() - began, folders=folders, report_only=report_only)
     print(f"wrote {root / 'REPORT.md'}, {root / 'paper.md'} and {root / 'paper.json'}")
     if publish:
         count = carry.publish(root, Path(publish), folders.values())

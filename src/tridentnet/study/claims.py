@@ -186,7 +186,7 @@ def _files(specs: dict[str, Any]) -> list[str]:
 def write_report(root: Path, specs: dict[str, Any], reports: dict[str, dict[str, Reports]],
                  analyses: dict[str, dict[str, list[dict[str, Any]]]], oracles: dict[str, Any],
                  figures: dict[str, Any], table3: dict[str, Any], *, seeds: int, quick: bool, wall_s: float,
-                 folders: dict[tuple[str, str, int], tuple[Path, Path]]) -> None:
+                 folders: dict[tuple[str, str, int], tuple[Path, Path]], report_only: bool = False) -> None:
     note = " (--quick: not numbers to keep)" if quick else ""
     intro = (f"Every finished run in this folder, whichever invocation made it{note}: the runs column counts a model's "
              f"seeds (the study asks for {seeds}); each cell: mean ± standard deviation over seeds "
@@ -207,9 +207,11 @@ def write_report(root: Path, specs: dict[str, Any], reports: dict[str, dict[str,
     conditioning = {next(iter(reports[TABLE2]["prior"][label][0]["results"])): runs  # by model name
                     for label, runs in analyses.get(TABLE2, {}).items()}
     lines = ["# TridentNetV2, the paper's study: report", "",
-             f"Command: `tridentnet experiment paper --out {root}{' --quick' if quick else ''} --seeds {seeds}`. "
-             f"Code: tridentnet {__version__}, commit {_commit()}. Machine: {table3['measured']['device']}, "
-             f"{platform.system()}. This invocation's wall time: {wall_s / 60:.1f} min; the runs' training time as "
+             f"Command: `tridentnet experiment paper --out {root}{' --quick' if quick else ''} --seeds {seeds}` (it "
+             "resumes run by run; this report is made from every run finished so far"
+             f"{', by --report-only' if report_only else ''}). Code: tridentnet {__version__}, commit {_commit()}. "
+             f"Machine: {table3['measured']['device']}, {platform.system()}. This invocation's wall time"
+             f"{' (the report alone)' if report_only else ''}: {wall_s / 60:.1f} min; the runs' training time as "
              f"recorded: {wall['train_h']:.1f} h over {wall['recorded']} of {wall['runs']} runs (runs trained "
              "before the study kept time have none).", "",
              "## What simulated data changes", "", SIMULATED, "", "## Tables 1 and 2", "", intro, "", *tables,
