@@ -135,6 +135,8 @@ def test_a_table_shows_the_seeds_spread_but_none_for_reference_rows_the_runs_agr
     assert lines[5] == "| ground truth | | " + " | ".join(["3.000"] * 6) + " |"
     lines = table("t", {}, {"m": [_report(1.0, 3.0), _report(1.0, 5.0)]}, "prior").splitlines()
     assert lines[6].startswith("| follow the plan | | 4.000 ± 1.414 | ")  # runs on different test splits show it
+    lines = table("t", {}, {"m": [_report(1.0, 0.1)] * 3}, "prior").splitlines()  # three equal 0.1: the
+    assert lines[5] == "| ground truth | | " + " | ".join(["0.100"] * 6) + " |"  # sd 1.7e-17, from rounding
 
 
 @pytest.mark.parametrize("inputs", ["plan", "map"])

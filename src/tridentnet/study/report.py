@@ -29,10 +29,11 @@ def cell(values: dict[str, Any] | None, ci: list[list[float]] | None) -> str:
 
 def _reference_cell(values: dict[str, Any] | None) -> str:
     """A reference row's value: a property of the test split, the same in every run, so no spread is shown
-    unless the runs disagree (they were scored on different test splits, which the sd then shows)."""
+    unless the runs disagree (they were scored on different test splits, which the sd then shows). An sd that
+    prints as 0.000 is the rounding of a mean of equal floats, not a disagreement."""
     if values is None:
         return "-"
-    return cell(values if values["std"] else {**values, "std": None}, None)
+    return cell(values if values["std"] and round(values["std"], 3) else {**values, "std": None}, None)
 
 
 def model_name(runs: list[dict[str, Any]]) -> str:
