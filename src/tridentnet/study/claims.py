@@ -40,7 +40,9 @@ integrated IMU heading with bias and random-walk drift. What that changes:
 - Helsinki has traffic signals and crossings but no stop signs: STPF's stop/signal code carries signals only."""
 
 
-STPF_BASE = "Table 2's stpf, seed 0"
+def _base(label: str) -> str:
+    """What the ablation claims call the Table 2 run an ablation is compared with."""
+    return f"Table 2's {label}, seed 0"
 
 
 def _commit() -> str:
@@ -139,16 +141,16 @@ def claims(reports: dict[str, dict[str, Reports]], analyses: dict[str, dict[str,
     out.append(_compare_claim("The raster baseline fails DAC because of IMU heading drift: with the true heading "
                               "its DAC_FULL is better", _stats(ablation, "tridentnet-true-heading"),
                               _stats(base, "tridentnet", seed0=True), {"dac_full": "better"}, "ablation",
-                              ("tridentnet-true-heading", "Table 2's tridentnet, seed 0")))
+                              ("tridentnet-true-heading", _base("tridentnet"))))
     out.append(_compare_claim("STPF needs its semantic map: without it (plan only) it is worse",
                               _stats(base, "stpf", seed0=True), _stats(ablation, "stpf-plan-only"),
-                              {**ERRORS, "dac_full": "better"}, "ablation", (STPF_BASE, "stpf-plan-only")))
+                              {**ERRORS, "dac_full": "better"}, "ablation", (_base("stpf"), "stpf-plan-only")))
     out.append(_compare_claim("STPF needs its plan: without it (map only) it is worse",
                               _stats(base, "stpf", seed0=True), _stats(ablation, "stpf-map-only"), ERRORS,
-                              "ablation", (STPF_BASE, "stpf-map-only")))
+                              "ablation", (_base("stpf"), "stpf-map-only")))
     out.append(_compare_claim("The plan graph is better turned by its matched OSM waypoint than by the GPS course",
                               _stats(base, "stpf", seed0=True), _stats(ablation, "stpf-gps-course"),
-                              {**ERRORS, "dac_full": "better"}, "ablation", (STPF_BASE, "stpf-gps-course")))
+                              {**ERRORS, "dac_full": "better"}, "ablation", (_base("stpf"), "stpf-gps-course")))
     return out
 
 
