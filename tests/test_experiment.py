@@ -165,6 +165,14 @@ def _published_and_carried_to_a_new_folder(study: Path, args: list[str], tmp_pat
     assert not list(carried.rglob("*.ckpt"))
     assert main([*new, "--report-only"]) == 0  # again: nothing to restore
     assert "restored 0 finished runs from" in capsys.readouterr().err
+    shutil.rmtree(carried / "data" / "intersection-headings-quick")  # the ablations' set, not made again here:
+    report = (published / "REPORT.md").read_bytes()  # their runs would drop out of the published report
+    plain = ["experiment", "paper", "--out", str(carried), *args[4:], "--report-only"]
+    assert main([*plain, "--publish", str(published)]) == 2
+    err = capsys.readouterr().err
+    assert "intersection-headings-quick/stpf-gps-course-seed0: its data set" in err
+    assert "--publish" in err and "data sets intersection-headings-quick of finished runs are not here" in err
+    assert (published / "REPORT.md").read_bytes() == report
     identity = run / "identity.json"
     original = identity.read_bytes()
     identity.write_text(original.decode().replace('"seed": 0', '"seed": 5'))

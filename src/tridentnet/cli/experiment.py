@@ -409,12 +409,14 @@ def _figures(root: Path, table: str, data: Path, runs: dict[str, Path], cache: P
 
 
 def _finished(root: Path, sets: dict[str, Any], quick: bool, map_: str | None, quick_train: dict[str, Any],
-              cache: Path) -> tuple[dict[str, Any], dict[tuple[str, str, int], tuple[Path, Path]]]:
+              cache: Path) -> tuple[dict[str, Any], dict[tuple[str, str, int], tuple[Path, Path]], set[Path]]:
     """Every finished run of the study under OUT (both evaluations written, its identity this study's), whichever
-    invocation made it: the files that have one, and (file, model, seed) -> (run, data) in seed order. A run
-    left unfinished or made by another config is named on stderr and left out."""
+    invocation made it: the files that have one, (file, model, seed) -> (run, data) in seed order, and the data
+    sets of finished runs that are not here. A run left unfinished, made by another config or without its data
+    set is named on stderr and left out."""
     specs: dict[str, Any] = {}
     folders: dict[tuple[str, str, int], tuple[Path, Path]] = {}
+    absent: set[Path] = set()
     for name in STUDY_FILES:
         spec = _spec(name)
         for label, model in spec["models"].items():
@@ -430,6 +432,7 @@ def _finished(root: Path, sets: dict[str, Any], quick: bool, map_: str | None, q
                 if not (data / "meta.json").is_file():
                     print(f"experiment: {run}: its data set {data} is not here, left out of the report",
                           file=sys.stderr)
+                    absent.add(data)
                     continue
                 values = _train_values(spec, model, seed, data, run, cache, quick_train)
                 if not _same_identity(
@@ -439,7 +442,7 @@ def _finished(root: Path, sets: dict[str, Any], quick: bool, map_: str | None, q
                     continue
                 specs[name] = spec
                 folders[(name, label, seed)] = (run, data)
-    return specs, folders
+    return specs, folders, absent
 
 
 @command()
@@ -517,7 +520,11 @@ def cmd_experiment_paper(*, out: str, seeds: Seeds = 3, quick: bool = False,
                 if _set_folder(set_name, quick) in published:
                     made(set_name)
     # the report holds every finished run of the study on disk, not only this invocation's (--only, --seeds)
-    specs, folders = _finished(root, sets, quick, map, quick_train, cache)
+    specs, folders, absent = _finished(root, sets, quick, map, quick_train, cache)
+    if publish and absent:  # a report without them would replace the published one, which has them
+        raise TridentError(f"--publish {publish}: the data sets {', '.join(sorted(d.name for d in absent))} of "
+                           f"finished runs are not here, so those runs would drop out of the published report; "
+                           f"make them again with --restore {publish} (no report written, nothing published)")
     if not folders:
         raise TridentError(f"{root}: no finished run of the study yet; nothing to report (nothing written)")
     names = list(specs)
