@@ -110,6 +110,14 @@ def test_claim_verdicts_count_a_difference_within_its_noise_as_a_tie() -> None:
     assert comparison(_stats(1.0, 0.01), _stats(1.2, 0.01), one)["ade_full"] == "better"
     assert comparison(_stats(1.0, 0.3), _stats(1.2, 0.3), one)["ade_full"] == "tie"  # 0.2 < sqrt(0.18)
     assert comparison(_stats(1.3, None, (1.25, 1.35)), _stats(1.0, None, (0.95, 1.05)), one)["ade_full"] == "worse"
+    # three seeds (0.787, 0.693, 1.294: sd 0.323) against one: the one seed is taken to spread as much, so
+    # 0.924 - 0.716 = 0.208 < sqrt(2) x 0.323 is a tie, not the drive-level intervals' "worse" (0.208 > 0.095)
+    three = _stats(0.924, 0.323, (0.82, 1.03))
+    assert comparison(three, _stats(0.716, None, (0.63, 0.80)), one)["ade_full"] == "tie"
+    assert comparison(_stats(0.716, None, (0.63, 0.80)), three, one)["ade_full"] == "tie"  # either way round
+    assert comparison(_stats(1.5, 0.05, (1.4, 1.6)), _stats(1.0, None, (0.8, 1.2)), one)["ade_full"] == "worse"
+    # seeds that agree do not make one seed steadier than its drives: the intervals' noise (0.15) stays
+    assert comparison(_stats(1.12, 0.01, (0.9, 1.3)), _stats(1.0, None, (0.9, 1.1)), one)["ade_full"] == "tie"
     assert verdict({"ade_full": "better", "fde": "better"}, {"ade_full": "better", "fde": "better"}) == "holds"
     assert verdict({"ade_full": "better", "fde": "tie"}, {"ade_full": "better", "fde": "better"}) == \
         "cannot tell here"

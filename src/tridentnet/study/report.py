@@ -112,13 +112,17 @@ def conditioning_table(analyses: dict[str, list[dict[str, Any]]]) -> str:
 
 def difference(a: dict[str, Any], b: dict[str, Any], column: str) -> tuple[float, float]:
     """(mean of a - mean of b, the noise it is judged against: the seeds' spread of the difference, or with one
-    seed each, half the mean width of the two drive-level intervals)."""
+    seed each, half the mean width of the two drive-level intervals). Where one side has several seeds and the
+    other one, the one-seed side is taken to spread over seeds as the other does, and the noise is never below
+    the intervals' (a single seed's number is no steadier than the seeds that were run)."""
     delta = a["row"][column]["mean"] - b["row"][column]["mean"]
     sds = [r["row"][column]["std"] for r in (a, b)]
     if all(s is not None for s in sds):
         return delta, math.sqrt(sds[0] ** 2 + sds[1] ** 2)
     widths = [r["ci"][column][1] - r["ci"][column][0] for r in (a, b) if column in r["ci"]]
-    return delta, (float(np.mean(widths)) / 2 if widths else math.inf)
+    drives = float(np.mean(widths)) / 2 if widths else math.inf
+    known = [s for s in sds if s is not None]
+    return delta, (max(math.sqrt(2) * known[0], drives if widths else 0.0) if known else drives)
 
 
 def stats(runs: list[dict[str, Any]]) -> dict[str, Any]:
