@@ -118,8 +118,9 @@ def _follows_plan(analyses: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
 def claims(reports: dict[str, dict[str, Reports]], analyses: dict[str, dict[str, list[dict[str, Any]]]]
            ) -> list[dict[str, Any]]:
     """Each of the paper's claims with 'holds' / 'does not hold' / 'cannot tell here' and the numbers behind it,
-    under the paper's selection (the prior's arg-max). A difference smaller than its noise (``report.difference``:
-    the seeds' spread, or with one seed the drive-level interval's half width) is a tie; ties alone give 'cannot tell here'."""
+    under the paper's selection (the prior's arg-max). A difference smaller than its noise
+    (``report.difference``: the seeds' spread, or with one seed the drive-level interval's half width) is a tie;
+    ties alone give 'cannot tell here'."""
     out = []
     for name, where in ((TABLE1, "Table 1"), (TABLE2, "Table 2")):
         prior = reports.get(name, {}).get("prior", {})
@@ -237,10 +238,10 @@ def write_report(root: Path, specs: dict[str, Any], reports: dict[str, dict[str,
     lines += ["", "Rule: a difference smaller than its noise (the seeds' spread of the difference; with one seed "
               "each, half the mean width of the two drive-level intervals; with several seeds against one, the "
               "larger of the two, the one seed taken to spread as the others do) is a tie; a column without a "
-              "drive-level interval (ADE_HALF and DAC_HALF of an evaluation made before they had one) is not judged with one "
-              "seed; a claim holds when every column it "
-              "names comes out its way, does not hold when one comes out the other way, and cannot be told when "
-              "the only misses are ties or columns not judged.", "", "## The experiment files, as run", "",
+              "drive-level interval (ADE_HALF and DAC_HALF of an evaluation made before they had one) is not "
+              "judged with one seed; a claim holds when every column it names comes out its way, does not hold "
+              "when one comes out the other way, and cannot be told when the only misses are ties or columns not "
+              "judged.", "", "## The experiment files, as run", "",
               *_files(specs), ""]
     write_text(root / "REPORT.md", "\n".join(lines), force=True, what="the study's report")
 
