@@ -122,7 +122,10 @@ def difference(a: dict[str, Any], b: dict[str, Any], column: str) -> tuple[float
     widths = [r["ci"][column][1] - r["ci"][column][0] for r in (a, b) if column in r["ci"]]
     drives = float(np.mean(widths)) / 2 if widths else math.inf
     known = [s for s in sds if s is not None]
-    return delta, (max(math.sqrt(2) * known[0], drives if widths else 0.0) if known else drives)
+    if not known:
+        return delta, drives
+    seeds = math.sqrt(2) * known[0]
+    return delta, (max(seeds, drives) if widths else seeds)
 
 
 def stats(runs: list[dict[str, Any]]) -> dict[str, Any]:
