@@ -149,9 +149,13 @@ def _published_and_carried_to_a_new_folder(study: Path, args: list[str], tmp_pat
     assert "published the report and 8 finished runs' reports to" in capsys.readouterr().out
     run = published / "runs" / "intersection-quick" / "stpf-seed0"
     assert sorted(p.name for p in run.iterdir()) == ["analysis.json", "eval-drivable.json", "eval-prior.json",
-                                                     "identity.json", "run.json", "summary.json", "wall.json"]
+                                                     "identity.json", "logs", "run.json", "summary.json",
+                                                     "wall.json"]
     stamp = study / "runs" / "intersection-quick" / "stpf-seed0.json"
     assert (run / "identity.json").read_bytes() == stamp.read_bytes()
+    log = study / "runs" / "intersection-quick" / "stpf-seed0" / "logs" / "metrics.csv"  # the training curve
+    assert [p.name for p in (run / "logs").iterdir()] == ["metrics.csv"]
+    assert (run / "logs" / "metrics.csv").read_bytes() == log.read_bytes()
     assert sorted(p.name for p in (published / "data").iterdir()) == [
         "intersection-headings-quick.meta.json", "intersection-quick.meta.json"]
     assert not list(published.rglob("*.ckpt")) and (published / "REPORT.md").is_file()
@@ -163,6 +167,8 @@ def _published_and_carried_to_a_new_folder(study: Path, args: list[str], tmp_pat
     assert here == there
     assert (carried / "figure4.png").read_bytes() == (study / "figure4.png").read_bytes()
     assert not list(carried.rglob("*.ckpt"))
+    assert (carried / "runs" / "intersection-quick" / "stpf-seed0" / "logs" / "metrics.csv").read_bytes() == \
+        log.read_bytes()
     assert main([*new, "--report-only"]) == 0  # again: nothing to restore
     assert "restored 0 finished runs from" in capsys.readouterr().err
     shutil.rmtree(carried / "data" / "intersection-headings-quick")  # the ablations' set, not made again here:

@@ -1,6 +1,7 @@
 """A study carried between machines by its reports: ``--publish DEST`` copies the report and every finished run's
-identity and reports (no checkpoints: ~140 MB a run) into a folder meant for version control, and ``--restore SRC``
-puts them back into a new study folder, where each such run is finished and reused, never retrained.
+identity, reports and training log (no checkpoints: ~140 MB a run) into a folder meant for version control, and
+``--restore SRC`` puts them back into a new study folder, where each such run is finished and reused, never
+retrained.
 
 Published layout (the repository's ``results/paper/``)::
 
@@ -8,6 +9,8 @@ Published layout (the repository's ``results/paper/``)::
     data/<set>.meta.json                 the data set's meta.json, to check a regenerated set against
     runs/<set>/<run>/identity.json       the run's identity (the study's runs/<set>/<run>.json)
     runs/<set>/<run>/eval-prior.json ... the run's reports (RUN_FILES)
+    runs/<set>/<run>/logs/metrics.csv    its training log (and logs/resumed-<n>/metrics.csv of each resume), for
+                                         ``tridentnet curves`` (runs trained on a machine since lost have none)
 """
 
 from __future__ import annotations
@@ -25,6 +28,13 @@ STUDY_FILES = ("REPORT.md", "paper.md", "paper.json", "figure4.png", "figure5.pn
 # oracle floors, and Table 3 (measured again on another machine)
 RESTORED_FILES = ("figures.json", "figure4.png", "figure5.png", "table3.json")
 IDENTITY = "identity.json"
+LOGS = ("logs/metrics.csv", "logs/resumed-*/metrics.csv")  # Lightning's CSV logs, ~100 kB a run
+
+
+def _run_files(run: Path) -> list[str]:
+    """The files of a run folder that are carried, as paths relative to it: its reports and training logs."""
+    logs = sorted(str(p.relative_to(run)) for pattern in LOGS for p in run.glob(pattern) if p.is_file())
+    return [name for name in RUN_FILES if (run / name).is_file()] + logs
 
 
 def _copy(source: Path, target: Path) -> None:
@@ -39,9 +49,8 @@ def publish(root: Path, dest: Path, runs: Iterable[tuple[Path, Path]]) -> int:
     for run, data in dict.fromkeys(runs):  # two tables may share a run
         target = dest / "runs" / data.name / run.name
         _copy(run.with_name(run.name + ".json"), target / IDENTITY)
-        for name in RUN_FILES:
-            if (run / name).is_file():
-                _copy(run / name, target / name)
+        for name in _run_files(run):
+            _copy(run / name, target / name)
         _copy(data / "meta.json", dest / "data" / f"{data.name}.meta.json")
         count += 1
     for path in [*(root / name for name in STUDY_FILES), *sorted(root.glob("oracle-*.json"))]:
@@ -77,7 +86,7 @@ def restore(root: Path, source: Path) -> tuple[int, int]:
                                "restored)")
     restored = 0
     for published, run in pairs:
-        missing = [name for name in RUN_FILES if (published / name).is_file() and not (run / name).is_file()]
+        missing = [name for name in _run_files(published) if not (run / name).is_file()]
         stamp = run.with_name(run.name + ".json")
         if stamp.is_file() and not missing:
             continue
