@@ -119,8 +119,8 @@ def claims(reports: dict[str, dict[str, Reports]], analyses: dict[str, dict[str,
            ) -> list[dict[str, Any]]:
     """Each of the paper's claims with 'holds' / 'does not hold' / 'cannot tell here' and the numbers behind it,
     under the paper's selection (the prior's arg-max). A difference smaller than its noise
-    (``report.difference``: the seeds' spread, or with one seed the drive-level interval's half width) is a tie;
-    ties alone give 'cannot tell here'."""
+    (``report.difference``: the seeds' spread; with one seed each, the drive-level intervals' half width; with
+    several seeds against one, the larger of the two) is a tie; ties alone give 'cannot tell here'."""
     out = []
     for name, where in ((TABLE1, "Table 1"), (TABLE2, "Table 2")):
         prior = reports.get(name, {}).get("prior", {})
