@@ -196,3 +196,59 @@ def test_a_split_of_one_frame_segments_says_why_it_has_no_samples(tmp_path, caps
                  "--cache-dir", str(tmp_path / "cache")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no dataset found" in err, err
+
+
+def test_library_errors_name_options_in_the_callers_terms(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A library function names the argument to change as its Python caller passes it; the command line prints
+    the same message with the option as the command line spells it (errors.Option)."""
+    from tridentnet.cli import main
+    from tridentnet.errors import TridentError
+    from tridentnet.files import write_text
+    from tridentnet.training.train import check_run_folder
+
+    target = tmp_path / "out.txt"
+    target.write_text("kept")
+    with pytest.raises(TridentError) as caught:
+        write_text(target, "new")
+    assert str(caught.value) == f"{target}: exists; pass force=True to replace it (nothing was overwritten)"
+    assert caught.value.command_line() == f"{target}: exists; pass --force to replace it (nothing was overwritten)"
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "last.ckpt").write_bytes(b"x")
+    with pytest.raises(TridentError) as caught:
+        check_run_folder(run, None)
+    last = run / "checkpoints" / "last.ckpt"
+    assert str(caught.value).endswith(f"holds a previous run; choose a new out, or continue it with resume={last}")
+    assert caught.value.command_line().endswith(f"choose a new --out, or continue it with --resume {last}")
+    town = tmp_path / "town.osm"
+    town.write_text("kept")
+    assert main(["town", "--out", str(town)]) == 2
+    assert f"{town}: exists; pass --force to replace it (nothing was overwritten)" in capsys.readouterr().err
+    assert town.read_text() == "kept"
+    # a message made of parts survives a trip between processes (the study's workers raise them)
+    import pickle
+
+    again = pickle.loads(pickle.dumps(caught.value))
+    assert str(again) == str(caught.value)
+
+
+def test_no_library_message_names_a_command_line_flag() -> None:
+    """Outside cli/, the text of a raised TridentError never spells a flag (``--name``): options are
+    ``errors.Option`` parts. A scan of the source's syntax trees, so a new message cannot slip one in."""
+    import ast
+    import re
+
+    import tridentnet
+
+    root = Path(tridentnet.__file__).parent
+    flag = re.compile(r"(^|[\s(])--[a-z]")
+    found = []
+    for path in sorted(root.rglob("*.py")):
+        if path.relative_to(root).parts[0] == "cli":
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "TridentError":
+                for const in ast.walk(node):
+                    if isinstance(const, ast.Constant) and isinstance(const.value, str) and flag.search(const.value):
+                        found.append(f"{path.relative_to(root)}:{const.lineno}: {const.value!r}")
+    assert not found, "\n".join(found)

@@ -378,7 +378,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         dispatch(list(sys.argv[1:] if argv is None else argv))
     except TridentError as err:
-        print(f"tridentnet: error: {one_line(str(err))}", file=sys.stderr)
+        print(f"tridentnet: error: {one_line(err.command_line())}", file=sys.stderr)
         return 2
     except OSError as err:  # the machine's refusal: a full disk, a file-size limit, a folder not ours to write
         if err.errno not in WRITE_ERRORS:

@@ -348,7 +348,7 @@ def cmd_dataset_from_drives(*, map: str, semantic: str, drives: list[str], out: 
     target = Path(out)
     if target.exists() and not target.is_dir():
         raise TridentError(f"{shown(target)}: is a file; choose a folder")
-    config = RecordedConfig(split=split, test_share=test_share, sample_every=sample_every, fill_gaps_s=fill_gaps)
+    config = RecordedConfig(split=split, test_share=test_share, sample_every=sample_every, fill_gaps=fill_gaps)
     with folder_lock(target, "dataset from-drives"):
         if (target / INCOMPLETE_MARK).is_file():  # our own killed run: start it again
             print(f"{shown(target)}: an unfinished dataset (killed?); starting it again", file=sys.stderr)

@@ -267,7 +267,8 @@ def cmd_aggregate(*, reports: list[str], json: str | None = None, force: bool = 
     summary = aggregate(read)
     print(format_aggregate(summary, (*PAPER_COLUMNS, "min_ade_12", "wrong_side")))
     if json:
-        write_json(Path(json), {"reports": reports, "aggregate": summary}, force=force, allow_nan=True)
+        write_json(Path(json), {"reports": reports, "aggregate": summary}, force=force, what="--json",
+                   allow_nan=True)
         print(f"wrote {json}")
 
 

@@ -38,7 +38,7 @@ def cmd_predict(*, checkpoint: str, sample: str, json: str | None = None, backen
               "probabilities": np.round(pred.probabilities, 5).tolist(),
               "trajectory": np.round(pred.trajectory, 3).tolist(), "modes": np.round(pred.modes, 3).tolist()}
     if json:
-        write_json(Path(json), result, force=force)
+        write_json(Path(json), result, force=force, what="--json")
     print(f"{model.config.name} ({model.config.recipe}) on {sample}: mode {pred.best} "
           f"(p = {pred.probabilities[pred.best]:.3f}, selection {model.config.selection}), ego frame x forward, "
           "y left, metres")
@@ -180,7 +180,7 @@ def cmd_replay(*, map: str, checkpoint: str, data: str | None = None, segment: s
                   "inference": {"precision": model.precision, "backend": model.backend,
                                 "auto": model.choice.reason if model.choice else None},
                   "scores": scores}
-        write_json(Path(json), report, force=force)
+        write_json(Path(json), report, force=force, what="--json")
 
 
 def latency_table(ms: Any, budget_ms: float = 100.0) -> str:
@@ -217,7 +217,7 @@ def cmd_bench(*, quick: bool = False, json: str | None = None, device: str = "cp
     result = run_bench(quick=quick, device=device, threads=threads)
     print(format_bench(result))
     if json:
-        write_json(Path(json), result, force=force)
+        write_json(Path(json), result, force=force, what="--json")
 
 
 @command()

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from tridentnet.errors import TridentError
+from tridentnet.errors import Option, TridentError
 
 
 def shown(path: str | os.PathLike[str]) -> str:
@@ -27,24 +27,25 @@ def shown(path: str | os.PathLike[str]) -> str:
     return os.fsdecode(path).encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
 
 
-def check_output(path: Path, what: str, force: bool = False) -> None:
+def check_output(path: Path, what: str | Option, force: bool = False) -> None:
     """Refuse, before any work, an output path we must not write: its folder missing, a folder, a link or any
     other file that is not a regular one, or (without ``force``) a file that exists."""
     try:
         st = os.lstat(path)
     except FileNotFoundError:
         if not path.parent.is_dir():
-            raise TridentError(f"{shown(path.parent)}: no such folder for {what}") from None
+            raise TridentError(f"{shown(path.parent)}: no such folder for ", what) from None
         return
     except OSError as err:
         raise TridentError(f"{shown(path)}: cannot be written ({err.strerror})") from err
     if stat.S_ISDIR(st.st_mode):
-        raise TridentError(f"{shown(path)}: is a folder; {what} needs a file name")
+        raise TridentError(f"{shown(path)}: is a folder; ", what, " needs a file name")
     if not stat.S_ISREG(st.st_mode):
         kind = "a symbolic link" if stat.S_ISLNK(st.st_mode) else "not a regular file"
         raise TridentError(f"{shown(path)}: is {kind}; refused (nothing was written)")
     if not force:
-        raise TridentError(f"{shown(path)}: exists; pass --force to replace it (nothing was overwritten)")
+        raise TridentError(f"{shown(path)}: exists; pass ", Option("force", switch=True),
+                           " to replace it (nothing was overwritten)")
 
 
 def user_cache_dir() -> Path:
@@ -59,7 +60,7 @@ def user_cache_dir() -> Path:
 
 
 def write_atomic(path: str | os.PathLike[str], write: Callable[[Path], Any], *, force: bool = False,
-                 what: str = "the output") -> Path:
+                 what: str | Option = "the output") -> Path:
     """Write ``path`` through ``write(tmp)``, which fills the fresh temporary file ``tmp`` (same folder, same
     suffix, so libraries that pick a format by suffix pick the right one). Returns ``path``.
 
@@ -106,11 +107,12 @@ def _umask() -> int:
     return mask
 
 
-def write_text(path: str | os.PathLike[str], text: str, *, force: bool = False, what: str = "the output") -> Path:
+def write_text(path: str | os.PathLike[str], text: str, *, force: bool = False,
+               what: str | Option = "the output") -> Path:
     return write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"), force=force, what=what)
 
 
-def write_json(path: str | os.PathLike[str], payload: Any, *, force: bool = False, what: str = "--json",
+def write_json(path: str | os.PathLike[str], payload: Any, *, force: bool = False, what: str | Option = "the output",
                allow_nan: bool = False) -> Path:
     """``payload`` as strict JSON: a NaN or an infinity is refused (JSON has no such numbers), unless
     ``allow_nan`` (evaluation reports: a breakdown cell with no samples is NaN, which Python's JSON reads)."""

@@ -25,7 +25,7 @@ from tridentnet.data.meta import INCOMPLETE_MARK, Conventions
 from tridentnet.data.scan import scan_segments
 from tridentnet.drive.config import DriveConfig
 from tridentnet.drive.simulator import Drive, simulate, tightest_radius_ahead
-from tridentnet.errors import TridentError
+from tridentnet.errors import Option, TridentError
 from tridentnet.files import is_empty_folder, pool_worker_init
 from tridentnet.generate.presets import PRESETS, Preset  # noqa: F401  (re-exported)
 from tridentnet.generate.samples import SampleConfig, drive_labels, raster_grid, road_raster, write_drive
@@ -424,5 +424,5 @@ def _generate_split(pool: ProcessPoolExecutor, split: str, wanted: int, out: Pat
                 raise TridentError(f"no drivable routes of at least the minimum length in the {split} region")
             if empty > 20 * workers + 9 * drives:  # 9 in 10 drives give nothing: stop rather than crawl
                 raise TridentError(f"the {split} region gave {have} of {wanted} samples in {k} drives ({empty} "
-                                   "too short): ask for fewer --samples or use a larger map")
+                                   "too short): ask for fewer ", Option("samples"), " or use a larger map")
     return {"samples": have, "drives": drives}

@@ -36,7 +36,7 @@ from scipy.ndimage import gaussian_filter1d
 from tqdm.auto import tqdm
 
 from tridentnet.data.meta import INCOMPLETE_MARK
-from tridentnet.errors import TridentError
+from tridentnet.errors import Option, TridentError
 from tridentnet.files import clear_folder, is_empty_folder
 from tridentnet.frames import crop_affine
 from tridentnet.generate.generator import GENERATED_CONVENTIONS, SPLITS, RegionSplit, dataset_geometry
@@ -74,7 +74,7 @@ class RecordedConfig:
     # gaps between fixes (or poses) up to this long are filled with frames at rate_hz, the positions interpolated
     # in time (0: none). Sound for a steady receiver's 1 Hz track (a car moves <= 15 m a second, on a road that
     # bends little in that): up to MAX_FILL_S; fixes a minute apart are refused with their rate
-    fill_gaps_s: float = 0.0
+    fill_gaps: float = 0.0
     min_piece_m: float = 35.0  # a piece shorter than this holds no sample with a full 30 m future
     sample_every: int = 1  # every n-th frame of a piece is a sample, the rest carry poses only
     split: str = "drive"  # drive | region | train | test (see ``split_of``)
@@ -122,7 +122,7 @@ def _interp_angle(t: np.ndarray, tp: np.ndarray, angle: np.ndarray) -> np.ndarra
     return np.asarray(np.interp(t, tp, np.unwrap(angle)))
 
 
-MAX_FILL_S = 2.0  # the longest gap --fill-gaps may fill
+MAX_FILL_S = 2.0  # the longest gap RecordedConfig.fill_gaps may fill (s)
 
 
 def filled(times: np.ndarray, rate_hz: float, gap_s: float) -> np.ndarray:
@@ -137,13 +137,13 @@ def filled(times: np.ndarray, rate_hz: float, gap_s: float) -> np.ndarray:
     return np.concatenate(out)
 
 
-def track_of(recording: Recording, road_map: RoadMap, rate_hz: float, fill_gaps_s: float = 0.0) -> Track:
-    """The frames of a recording in the map's frame (module docstring, step 1); ``fill_gaps_s``: frames added in
-    gaps up to this long (``RecordedConfig.fill_gaps_s``)."""
+def track_of(recording: Recording, road_map: RoadMap, rate_hz: float, fill_gaps: float = 0.0) -> Track:
+    """The frames of a recording in the map's frame (module docstring, step 1); ``fill_gaps``: frames added in
+    gaps up to this long (``RecordedConfig.fill_gaps``)."""
     frame, dropped = road_map.frame, dict(recording.dropped)
     poses = recording.poses_in(frame)
     fixes = recording.gps_in(frame)
-    base = filled(recording.pose.t if len(poses) else recording.gps.t, rate_hz, fill_gaps_s)
+    base = filled(recording.pose.t if len(poses) else recording.gps.t, rate_hz, fill_gaps)
     t = base[thin(base, rate_hz)]
     read = len(t)
     if len(fixes):  # frames outside the fixes' span have no GPS to match their plan
@@ -365,8 +365,8 @@ def from_drives(map_path: str | Path, semantic_path: str | Path, drives: Sequenc
         raise TridentError(f"split: expected one of {', '.join(SPLIT_RULES)}, not {config.split!r}")
     if config.sample_every < 1:
         raise TridentError(f"sample_every {config.sample_every}: at least 1")
-    if not 0.0 <= config.fill_gaps_s <= MAX_FILL_S:
-        raise TridentError(f"fill_gaps_s: at most {MAX_FILL_S:g} s (a 1 Hz track's gaps), not {config.fill_gaps_s:g}: "
+    if not 0.0 <= config.fill_gaps <= MAX_FILL_S:
+        raise TridentError(f"fill_gaps: at most {MAX_FILL_S:g} s (a 1 Hz track's gaps), not {config.fill_gaps:g}: "
                            "over longer gaps the road may turn between fixes")
     map_path, semantic_path, out = Path(map_path), Path(semantic_path), Path(out)
     if out.exists() and not is_empty_folder(out):
@@ -416,11 +416,15 @@ def dataset_geometry_of(sample: SampleConfig) -> Any:
 
 
 def sparse_reason(interval: float, config: RecordedConfig) -> str:
-    """Why a drive whose frames are ``interval`` seconds apart (median) gives no sample, and what may help."""
-    fill = (f"; --fill-gaps S (at most {MAX_FILL_S:g} s) fills a 1 Hz track" if interval <= MAX_FILL_S
+    """Why a drive whose frames are ``interval`` seconds apart (median) gives no sample (what may help:
+    ``FILL_HINT``, where the gaps are short enough to fill)."""
+    fill = ("" if interval <= MAX_FILL_S
             else f"; no sound interpolation fills gaps over {MAX_FILL_S:g} s (the road may turn between fixes)")
     return (f"frames {interval:.3g} s apart (median): a sample needs its drive's frames at most "
             f"{config.max_gap_s:g} s apart ({config.rate_hz:g} Hz frames){fill}")
+
+
+FILL_HINT = ("; ", Option("fill_gaps", "S"), f" (at most {MAX_FILL_S:g} s) fills the gaps of a 1 Hz track")
 
 
 def _write_all(out: Path, road_map: RoadMap, semantic: _AtResolution, recordings: Sequence[Path],
@@ -433,14 +437,16 @@ def _write_all(out: Path, road_map: RoadMap, semantic: _AtResolution, recordings
     roads = road_raster(road_map, origin, shape, config.sample)
     counts = {split: {"samples": 0, "drives": 0, "segments": 0} for split in SPLITS}
     skipped: dict[str, int] = {}
+    fillable = False  # a drive too sparse for samples whose gaps fill_gaps could fill
     drives_meta: list[dict[str, Any]] = []
     lo, hi = road_map.bounds()
     for path, split in tqdm(list(zip(recordings, splits, strict=True)), desc="from-drives", unit="drive",
                             disable=None):
         recording = read_recording(path, topics=topics, columns=columns, crs=crs, fix_rate=fix_rate)
-        track = track_of(recording, road_map, config.rate_hz, config.fill_gaps_s)
+        track = track_of(recording, road_map, config.rate_hz, config.fill_gaps)
         interval = float(np.median(np.diff(track.time))) if len(track.time) > 1 else 0.0
         if interval > config.max_gap_s:  # every frame would be a piece of its own: say why, not "too short"
+            fillable = fillable or interval <= MAX_FILL_S
             _count(skipped, sparse_reason(interval, config), len(track.time))
             drives_meta.append({"recording": str(path), "name": recording.name, "frames": track.read, "kept": 0,
                                 "segments": [], "skipped": {sparse_reason(interval, config): len(track.time)}})
@@ -477,7 +483,8 @@ def _write_all(out: Path, road_map: RoadMap, semantic: _AtResolution, recordings
                             "segments": segments, "skipped": dropped})
     if not any(c["samples"] for c in counts.values()):
         raise TridentError(f"none of the {len(recordings)} drives gave a sample (skipped: "
-                           f"{', '.join(f'{n} {r}' for r, n in skipped.items()) or 'nothing'})")
+                           f"{', '.join(f'{n} {r}' for r, n in skipped.items()) or 'nothing'})",
+                           *(FILL_HINT if fillable else ()))
     return drives_meta, {k: v for k, v in counts.items() if v["segments"]}, skipped
 
 

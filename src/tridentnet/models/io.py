@@ -11,7 +11,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save
 
 from tridentnet.config import from_dict
-from tridentnet.errors import TridentError
+from tridentnet.errors import Option, TridentError
 from tridentnet.files import loads_json, regular_file, shown, write_atomic
 from tridentnet.models.config import ModelConfig
 from tridentnet.models.networks import TrajectoryGenerator, build_model
@@ -52,7 +52,7 @@ def save_model(model: TrajectoryGenerator, path: str | Path, loader: dict | None
     if loader:
         metadata["tridentnet_loader"] = json.dumps(loader, sort_keys=True)
     write_atomic(path, lambda tmp: tmp.write_bytes(canonical_safetensors(save(tensors, metadata=metadata))),
-                 force=force, what="--out")
+                 force=force, what=Option("out"))
 
 
 def canonical_safetensors(blob: bytes) -> bytes:

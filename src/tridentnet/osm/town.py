@@ -12,6 +12,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from tridentnet.errors import Option
 from tridentnet.files import write_text
 from tridentnet.osm.projection import LocalFrame
 
@@ -77,7 +78,7 @@ Link = tuple[tuple[int, int], tuple[int, int], bool, bool]  # junction a, juncti
 def write_town(path: str | Path, config: TownConfig | None = None, force: bool = False) -> dict[str, int]:
     """Write the town to ``path`` (.osm); returns the counts of what it holds."""
     builder, counts = build_town(config or TownConfig())
-    write_text(path, builder.xml(), force=force, what="town --out")
+    write_text(path, builder.xml(), force=force, what=Option("out"))
     counts["nodes"] = len(builder.nodes)
     return counts
 

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tridentnet.errors import TridentError
+from tridentnet.errors import Option, TridentError
 from tridentnet.files import write_atomic
 from tridentnet.recordings.recording import Recording, Stream, empty
 
@@ -89,7 +89,7 @@ def read_csv(path: str | Path, *, columns: Mapping[str, str] | None = None, crs:
                                    f"{', '.join(header)})")
             if mapping["time"] not in index:
                 raise TridentError(f"{path}: no {mapping['time']!r} column (the header has: {', '.join(header)}); "
-                                   "map yours with --columns time=NAME")
+                                   "map yours with ", Option("columns", "time=NAME"))
             reader = csv.reader(f)
             where = {key: index.get(mapping[key]) for key in COLUMNS}
             present = [(key, i) for key, i in where.items() if i is not None]
@@ -171,8 +171,8 @@ def read_gpx(path: str | Path, *, name: str | None = None, fix_rate: float | Non
         t = t[0] + np.arange(len(t)) / fix_rate
     elif len(t) > 2 and np.ptp(t) == 0:
         raise TridentError(f"{path}: all {len(t)} track points share one time ({timed[0].time}): a track saved "
-                           "without its clock; if its receiver logged at a steady rate, give it (--fix-rate HZ, "
-                           "e.g. 1) and the points are timed in order")
+                           "without its clock; if its receiver logged at a steady rate, give it (",
+                           Option("fix_rate", "HZ"), ", e.g. 1) and the points are timed in order")
     gps = Stream(t, np.array([[p.latitude, p.longitude, np.nan] for p in timed], np.float64), "track points")
     speeds = [(tt, p.speed) for tt, p in zip(t, timed, strict=True) if p.speed is not None]
     speed = Stream(np.array([s[0] for s in speeds]), np.array([[s[1]] for s in speeds], np.float64).reshape(-1, 1),

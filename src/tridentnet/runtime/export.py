@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-from tridentnet.errors import TridentError
+from tridentnet.errors import Option, TridentError
 from tridentnet.files import check_output, write_atomic
 from tridentnet.models import TrajectoryGenerator
 from tridentnet.models.fast import example_inputs
@@ -57,4 +57,4 @@ def export(net: TrajectoryGenerator, out: Path, fmt: str, force: bool = False) -
                         os.replace(data, out.parent / data.name)
                 os.replace(Path(folder) / out.name, tmp)
 
-    write_atomic(out, write, force=force, what="--out")
+    write_atomic(out, write, force=force, what=Option("out"))

@@ -24,7 +24,7 @@ from tridentnet.config import from_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.dataset import open_split
 from tridentnet.data.meta import DatasetMeta, check_geometry
-from tridentnet.errors import TridentError
+from tridentnet.errors import Option, TridentError
 from tridentnet.files import write_atomic
 from tridentnet.generate.samples import ROUTE_FILE, SampleConfig
 from tridentnet.metrics.functional import displacement_errors, drivable_area_compliance
@@ -249,4 +249,4 @@ def frame_strip(result: dict[str, Any], resolution: float, out: Path, count: int
     for tile in tiles:
         strip.paste(tile, (x, 0))
         x += tile.width
-    write_atomic(out, lambda tmp: strip.save(tmp, format="PNG"), force=force, what="--out")
+    write_atomic(out, lambda tmp: strip.save(tmp, format="PNG"), force=force, what=Option("out"))

@@ -22,7 +22,7 @@ from lightning.pytorch.loggers import CSVLogger, Logger
 from tridentnet.config import from_dict, to_dict
 from tridentnet.data.config import LoaderConfig
 from tridentnet.data.meta import DatasetMeta, check_geometry
-from tridentnet.errors import TridentError
+from tridentnet.errors import Option, TridentError
 from tridentnet.files import LOCK_FILE, folder_lock, is_empty_folder, shown, write_json
 from tridentnet.interrupts import CtrlC
 from tridentnet.models import ModelConfig
@@ -92,15 +92,17 @@ def check_run_folder(out: Path, resume: Path | None) -> None:
     is_run = (out / RUN_FILE).is_file() or (out / "checkpoints").is_dir()
     if is_run and resume is None and not any((out / "checkpoints").glob("*.ckpt")):
         raise TridentError(f"{shown(out)}: holds a run that stopped before its first checkpoint (nothing to resume); "
-                           f"remove the folder (rm -r {shown(out)}) to train it again, or choose a new --out")
+                           f"remove the folder (rm -r {shown(out)}) to train it again, or choose a new ", Option("out"))
     if is_run:
-        hint = ("choose a new --out, or continue it with --resume " + shown(out / "checkpoints" / "last.ckpt")
-                if resume is None else "a resumed run goes on in its own folder (leave out --out) or in an empty one")
-        raise TridentError(f"{shown(out)}: holds a previous run; {hint}")
+        last = shown(out / "checkpoints" / "last.ckpt")
+        hint: tuple[str | Option, ...] = (
+            ("choose a new ", Option("out"), ", or continue it with ", Option("resume", last)) if resume is None
+            else ("a resumed run goes on in its own folder (leave out ", Option("out"), ") or in an empty one",))
+        raise TridentError(f"{shown(out)}: holds a previous run; ", *hint)
     names = sorted(p.name for p in out.iterdir() if p.name != LOCK_FILE)
     shown_names = ", ".join(names[:4]) + (f" and {len(names) - 4} more" if len(names) > 4 else "")
-    raise TridentError(f"{shown(out)}: holds files that are not a run ({shown_names}); choose a new or empty --out "
-                       "(nothing was overwritten)")
+    raise TridentError(f"{shown(out)}: holds files that are not a run ({shown_names}); choose a new or empty ",
+                       Option("out"), " (nothing was overwritten)")
 
 
 def _csv_version(out: Path) -> str:
@@ -377,7 +379,7 @@ def _train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config
     except SystemExit as exc:  # Lightning's own Ctrl-C handling ends in sys.exit(1): report it as an interrupt
         if trainer.interrupted:
             raise KeyboardInterrupt(f"training interrupted; {out / 'checkpoints' / 'last.ckpt'} holds the last "
-                                    "finished epoch (--resume it)") from exc
+                                    "finished epoch (resume from it)") from exc
         raise
     finally:
         for callback in getattr(trainer, "callbacks", []):  # set by Lightning at run time
