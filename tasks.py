@@ -144,7 +144,7 @@ def test_job(extra: list[str]) -> None:
     if extra:
         run(PY, "-m", "pytest", *extra)
         return
-    run(PY, "-m", "ruff", "check", "src", "tests")
+    run(PY, "-m", "ruff", "check", "src", "tests", "benchmarks", "scripts")
     run(BIN / "lint-imports")
     print(f"+ {PY} -m mypy (in the background)", flush=True)
     mypy = subprocess.Popen([str(PY), "-m", "mypy"], cwd=ROOT, env=ENV, stdout=subprocess.PIPE,

@@ -1,4 +1,4 @@
-"""What this CPU can do at best, for the bounds in results/bench.md: float32 matrix-product throughput on 1 and
+"""What this CPU can do at best, for the bounds in results/speed/README.md: float32 matrix-product throughput on 1 and
 2 threads (a 2048 x 2048 product, oneDNN/MKL through torch) and the memory read bandwidth (summing 256 MB).
 
     .venv/bin/python benchmarks/cpu_ceiling.py

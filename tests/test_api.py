@@ -5,6 +5,7 @@ from __future__ import annotations
 import pickle
 import warnings
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -130,11 +131,11 @@ def test_predict_validates_its_inputs(model_file: Path) -> None:
            (ids, np.zeros((39, 2), np.float32), flags, "plan_xy (40, 2)"),
            (ids, np.full((40, 2), np.nan, np.float32), flags, "finite"),
            (ids, xy, np.zeros(40, np.uint8), "no node is present")]
-    for semantic, plan_xy, plan_flags, message in bad:
+    for semantic, plan_xy, plan_flags, message in cast(list[tuple[Any, Any, Any, str]], bad):
         with pytest.raises(tridentnet.TridentError, match=message.replace("(", r"\(").replace(")", r"\)")):
             model.predict(tridentnet.Sample(semantic, plan_xy, plan_flags))
     with pytest.raises(tridentnet.TridentError, match="expected a Sample"):
-        model.predict([])  # type: ignore[arg-type]
+        model.predict([])
     with pytest.raises(tridentnet.TridentError, match="graphs"):
         tridentnet.read_sample("somewhere/12.png")
 

@@ -140,7 +140,7 @@ def test_the_check_allows_another_mode_only_on_a_near_tie() -> None:
     wrong = _generation([[0.5, 0.495, 0.005], [0.9, 0.05, 0.05]], [0, 1])  # gap 0.85
     assert auto.check(wrong, want, "int8") == "a different mode chosen on 1 of 2 inputs"
     off = _generation([[0.45, 0.545, 0.005], [0.9, 0.05, 0.05]], [0, 0])
-    assert auto.check(off, want, "int8").startswith("probabilities off by 0.05")
+    assert str(auto.check(off, want, "int8")).startswith("probabilities off by 0.05")
 
 
 def test_a_choice_made_busy_is_measured_again_when_quiet(net, inputs, measuring: Path,  # type: ignore[no-untyped-def]

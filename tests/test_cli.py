@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -268,7 +269,7 @@ def test_train_ll_modes_reaches_the_loss_and_the_recipe_name(monkeypatch: pytest
                                                             capsys: pytest.CaptureFixture[str]) -> None:
     import tridentnet.training.train as training
 
-    seen: list[object] = []
+    seen: list[Any] = []  # the ModelConfig each run was given
 
     def record(data: Path, out: Path, model: object, optim: object, config: training.TrainConfig,
                **kwargs: object) -> dict[str, object]:

@@ -146,7 +146,7 @@ def test_drive_model_command_writes_its_report_and_pictures(town_data: tuple[Pat
     from PIL import Image
 
     with Image.open(tmp_path / "drive.gif") as gif:
-        assert gif.n_frames > 5
+        assert getattr(gif, "n_frames", 1) > 5  # an animated GIF's frame count
 
 
 def test_bad_input_is_one_line(town_data: tuple[Path, Path], tmp_path: Path,

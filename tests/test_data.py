@@ -53,7 +53,7 @@ def hand_dataset(root: Path, heading_deg: float = 45.0) -> dict:
             fwd, lft = float(d @ direction), float(d @ left)
             nodes[n] = {"pose": [-fwd, -lft, 0.0]}  # the authors' frame: (-forward, -left)
         graph = {
-            "pose": pose(*p, stored_yaw),
+            "pose": pose(float(p[0]), float(p[1]), stored_yaw),
             "speed": 0.1 if j == 5 else 5.0,
             "road_network": {"nodes": nodes},
             "traversed_path": [int(n) for n in range(j - 3, j + 1)],

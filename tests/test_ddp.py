@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any, cast
 
 import pytest
 import torch
@@ -61,7 +62,7 @@ def test_validation_metrics_cover_the_whole_val_set(ddp_run: Path, fixture_datas
     padded = list(range(len(tail))) + list(range(len(tail) % 2))
     dataset = TrajectoryDataset(cache, "stpf", tail[padded])
     metrics = TrajectoryMetrics(0.2)
-    for batch in DataLoader(dataset, batch_size=16, collate_fn=collate_batch):
+    for batch in DataLoader(dataset, batch_size=16, collate_fn=cast(Any, collate_batch)):
         gen = module.net.generate(batch)
         metrics.update(gen.trajectory, batch["target"], batch["semantic"], gen.means, gen.covariances,
                        gen.probabilities)

@@ -80,7 +80,9 @@ def check_command(line: str) -> str | None:
 
 
 def python_blocks(text: str) -> list[tuple[int, str]]:
-    out, lines, block, start, body = [], text.splitlines(), None, 0, []
+    out: list[tuple[int, str]] = []
+    body: list[str] = []
+    lines, block, start = text.splitlines(), None, 0
     for i, line in enumerate(lines):
         fence = FENCE.match(line.strip())
         if fence and block is None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -76,13 +77,17 @@ def test_every_catalogue_row_is_one_clear_line(tmp_path: Path, fixture_dataset: 
 
 @pytest.mark.parametrize("text, value", [("1", 1), ("2", 2), ("0.5", 0.5), ("1.0", 1.0)])
 def test_limit_batches_reads_counts_and_fractions(text: str, value: float, monkeypatch: pytest.MonkeyPatch,
-                                                  tmp_path) -> None:  # type: ignore[no-untyped-def]
+                                                  tmp_path: Path) -> None:
     import tridentnet.training.train as training
     from tridentnet.cli import main
 
     seen = []
-    monkeypatch.setattr(training, "train", lambda *args, **kwargs: seen.append(args[4]) or
-                        {"best_checkpoint": "", "epochs": 0, "steps": 0})
+
+    def train(*args: Any, **kwargs: Any) -> dict[str, Any]:
+        seen.append(args[4])
+        return {"best_checkpoint": "", "epochs": 0, "steps": 0}
+
+    monkeypatch.setattr(training, "train", train)
     assert main(["train", "--data", str(tmp_path), "--limit-train-batches", text]) == 0
     got = seen[0].limit_train_batches
     assert got == value and type(got) is type(value)  # "1" is one batch, "1.0" the whole epoch
@@ -99,7 +104,7 @@ def test_more_bad_inputs_are_one_line(tmp_path, capsys, fixture_dataset) -> None
         try:
             code = main(args)
         except SystemExit as exit_:  # argparse's own errors
-            code = exit_.code
+            code = int(exit_.code or 0)
         assert code == 2, args
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "Traceback" not in err, err
@@ -149,7 +154,7 @@ def _one_road(lat2: str = "60.171", extra: str = "") -> str:
             f'{extra}<way id="5"><nd ref="1"/><nd ref="2"/><tag k="highway" v="residential"/></way></osm>')
 
 
-def test_bad_maps_are_one_line(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_bad_maps_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Out-of-range coordinates, a node id given twice, a corrupt .bz2; and a map with one road gives a generate
     error, not a traceback, and leaves no output folder."""
     import bz2
@@ -161,7 +166,7 @@ def test_bad_maps_are_one_line(tmp_path, capsys) -> None:  # type: ignore[no-unt
              "cut.osm.bz2": (bz2.compress(_one_road().encode())[:40], "not a readable OSM file")}
     for name, (content, expected) in cases.items():
         path = tmp_path / name
-        path.write_bytes(content if isinstance(content, bytes) else content.encode())
+        path.write_bytes(content if isinstance(content, bytes) else str(content).encode())
         assert main(["map", "info", str(path)]) == 2, name
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and expected in err and name in err, err

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -79,7 +80,7 @@ def test_compiled_paths_match_the_eager_model(net, precision: str, backend: str,
     assert want.means.abs().max() > 5.0
     # autotune with caches off: a cached kernel is never timed, and its tables are what stderr must not show;
     # plain compile may take Inductor's cached kernels (keyed by the graph and torch's version: ~40 s saved)
-    with torch.compiler.config.patch(force_disable_caches=backend == "autotune"):
+    with cast(Any, torch.compiler.config).patch(force_disable_caches=backend == "autotune"):  # set at import
         got = fast(batch["semantic"], batch["plan"])
     np.testing.assert_allclose(got.means.numpy(), want.means.numpy(), atol=metres)
     assert "AUTOTUNE" not in capfd.readouterr().err
@@ -107,7 +108,7 @@ def test_onnx_paths_match_the_eager_model_on_map_crops(net0, precision: str) -> 
     """ONNX Runtime float32 and static int8 (calibrated on the embedded map's crops) against eager float32 on
     other crops of that map. (The float32 tolerance, 1 mm, comes from this graph on a model whose mean head was
     scaled to give 25-m waypoints: 0.13 mm off; int8's accuracy on a trained model is measured on one,
-    results/bench.md, and checked at load time by auto.)"""
+    results/speed/README.md, and checked at load time by auto.)"""
     from tridentnet.models.onnx import OnnxGenerator
     from tridentnet.training.calibration import MapInputs, map_inputs
 
@@ -149,7 +150,8 @@ def test_the_network_layer_asks_its_caller_for_calibration_inputs(net0) -> None:
         auto.measure(net0, [("fp32", "jit")], None)
 
 
-def test_bench_quick_reports_every_line(net0, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_bench_quick_reports_every_line(net0: torch.nn.Module, tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "bench.json"
     assert main(["bench", "--quick", "--json", str(out)]) == 0
     printed = capsys.readouterr().out

@@ -164,7 +164,7 @@ def _circumradius(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Radius of the circle through three points (..., 2), from the triangle's sides and area."""
     ab, bc, ca = (np.linalg.norm(x, axis=-1) for x in (b - a, c - b, a - c))
     cross = (b - a)[..., 0] * (c - a)[..., 1] - (b - a)[..., 1] * (c - a)[..., 0]
-    return ab * bc * ca / np.maximum(2.0 * np.abs(cross), 1e-12)
+    return np.asarray(ab * bc * ca / np.maximum(2.0 * np.abs(cross), 1e-12))
 
 
 def test_no_ground_truth_turns_tighter_than_a_car(nominal: Path) -> None:
@@ -226,13 +226,13 @@ def test_maneuver_labels_come_from_the_path_turning() -> None:
 
     def path(*legs: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
         """Headings (rad) every 0.5 m of straight (0 deg) and turning legs: (length m, degrees turned)."""
-        heading, h = [0.0], 0.0
+        steps, h = [0.0], 0.0
         for length, degrees in legs:
             n = int(length / 0.5)
             for _ in range(n):
                 h += np.radians(degrees) / n
-                heading.append(h)
-        heading = np.array(heading)
+                steps.append(h)
+        heading = np.array(steps)
         return heading, np.arange(len(heading)) * 0.5
 
     double_left = path((5, 0), (8, 90), (10, 0), (8, 90))  # 180 deg net, but two turns

@@ -15,6 +15,7 @@ import time
 import zlib
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -31,19 +32,22 @@ def one_line(capsys: pytest.CaptureFixture[str]) -> str:
     return err[0]
 
 
-def fails(capsys: pytest.CaptureFixture[str], *args: str) -> str:
+Capsys = pytest.CaptureFixture[str]
+
+
+def fails(capsys: pytest.CaptureFixture[str], *args: str | Path) -> str:
     assert main([str(a) for a in args]) == 2
     return one_line(capsys)
 
 
-def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+def run_cli(*args: str | Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "tridentnet.cli", *map(str, args)], capture_output=True, text=True,
                           timeout=timeout)
 
 
 # ---- one safe way to write -------------------------------------------------------------------------------
 
-def test_writes_never_follow_a_link_nor_replace_special_files(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_writes_never_follow_a_link_nor_replace_special_files(tmp_path: Path, capsys: Capsys) -> None:
     victim = tmp_path / "victim.txt"
     victim.write_text("precious")
     out = tmp_path / "town.osm"
@@ -87,7 +91,7 @@ def test_write_atomic_leaves_nothing_when_the_writer_fails(tmp_path: Path) -> No
 
 # ---- runs own their folders ------------------------------------------------------------------------------
 
-def test_train_refuses_a_folder_that_is_not_a_run(tmp_path: Path, fixture_dataset: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_train_refuses_a_folder_that_is_not_a_run(tmp_path: Path, fixture_dataset: Path, capsys: Capsys) -> None:
     folder = tmp_path / "mine"
     folder.mkdir()
     (folder / "model.safetensors").write_bytes(b"a user's own weights")
@@ -145,7 +149,7 @@ def test_a_model_file_config_is_validated_first(tmp_path: Path, capsys, config: 
 
 
 def test_a_config_larger_than_its_tensors_is_refused_before_allocation(tmp_path: Path, model_file: Path,
-                                                                       capsys) -> None:  # type: ignore[no-untyped-def]
+                                                                       capsys: pytest.CaptureFixture[str]) -> None:
     from safetensors import safe_open
 
     with safe_open(str(model_file), framework="pt") as f:
@@ -160,7 +164,7 @@ def test_a_config_larger_than_its_tensors_is_refused_before_allocation(tmp_path:
     assert "implied by the config" in line
 
 
-def test_non_finite_weights_are_refused_at_import_and_at_load(tmp_path: Path, model_file: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_non_finite_weights_are_refused_at_import_and_at_load(tmp_path: Path, model_file: Path, capsys: Capsys) -> None:
     from safetensors import safe_open
 
     with safe_open(str(model_file), framework="pt") as f:
@@ -174,7 +178,7 @@ def test_non_finite_weights_are_refused_at_import_and_at_load(tmp_path: Path, mo
     assert f"parameter {first} holds NaN or infinite values; refused" in line
 
 
-def test_authors_weights_with_nan_or_odd_keys_are_refused(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_authors_weights_with_nan_or_odd_keys_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from test_reference import _reference_weights
 
     state = _reference_weights(0)
@@ -185,12 +189,13 @@ def test_authors_weights_with_nan_or_odd_keys_are_refused(tmp_path: Path, capsys
     line = fails(capsys, "import-weights", bad, "--out", tmp_path / "w.safetensors")
     assert "holds NaN or infinite values; refused" in line
     assert not (tmp_path / "w.safetensors").exists()
-    torch.save({1: torch.zeros(2), **state}, bad)
+    not_named: dict[Any, torch.Tensor] = {1: torch.zeros(2), **state}  # a key that is not a string
+    torch.save(not_named, bad)
     assert "a parameter name that is not a string" in fails(capsys, "import-weights", bad, "--out",
                                                             tmp_path / "w.safetensors")
 
 
-def test_a_loader_config_in_a_model_file_is_validated(tmp_path: Path, model_file: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_a_loader_config_in_a_model_file_is_validated(tmp_path: Path, model_file: Path, capsys: Capsys) -> None:
     from safetensors import safe_open
 
     with safe_open(str(model_file), framework="pt") as f:
@@ -244,7 +249,8 @@ def test_semantic_maps_that_exhaust_memory_or_lie_about_where_they_are(tmp_path:
         read_semantic_map(tmp_path / "far.png", frame, bounds=roads)
     near = SemanticRaster(np.ones((50, 50), np.uint8), np.array([-5.0, 5.0]), 0.2)
     near.write(tmp_path / "near.png")
-    assert read_semantic_map(tmp_path / "near.png", frame, bounds=roads).raster.shape == (50, 50)
+    read = read_semantic_map(tmp_path / "near.png", frame, bounds=roads)
+    assert isinstance(read, SemanticRaster) and read.raster.shape == (50, 50)
 
 
 def _dataset(fixture_dataset: Path, tmp_path: Path) -> tuple[Path, Path]:
@@ -312,16 +318,16 @@ def test_arguments_out_of_range(tmp_path: Path, capsys, monkeypatch: pytest.Monk
     try:
         code = main(args)
     except SystemExit as stop:  # argparse's own exit, through our one-line parser
-        code = stop.code
+        code = int(stop.code or 0)
     assert code == 2
     assert expected in one_line(capsys)
     assert list(tmp_path.iterdir()) == []
 
 
 def test_devices_and_precision_are_checked_against_the_machine(tmp_path: Path, fixture_dataset: Path,
-                                                               capsys) -> None:  # type: ignore[no-untyped-def]
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "run"
-    common = ["train", "--data", fixture_dataset, "--out", out, "--accelerator", "cpu"]
+    common: list[str | Path] = ["train", "--data", fixture_dataset, "--out", out, "--accelerator", "cpu"]
     line = fails(capsys, *common, "--devices", "99")
     assert f"devices 99: on a CPU, give a process count of 1..{os.cpu_count()}" in line
     line = fails(capsys, *common, "--precision", "16-mixed")
@@ -405,7 +411,7 @@ def test_abandoned_partial_caches_are_removed_at_the_next_build(tmp_path: Path, 
     assert not abandoned.exists() and running.exists()
 
 
-def test_an_unfinished_fixture_is_refused(tmp_path: Path, fixture_dataset: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_an_unfinished_fixture_is_refused(tmp_path: Path, fixture_dataset: Path, capsys: Capsys) -> None:
     root, _ = _dataset(fixture_dataset, tmp_path)
     (root / ".generating").write_text("tridentnet dataset fixture is writing this dataset\n")  # as a kill leaves it
     assert "its generation did not finish (killed?)" in fails(capsys, "dataset", "info", root)
@@ -413,7 +419,7 @@ def test_an_unfinished_fixture_is_refused(tmp_path: Path, fixture_dataset: Path,
 
 # ---- smaller ones ---------------------------------------------------------------------------------------------
 
-def test_aggregate_refuses_the_same_report_twice(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_aggregate_refuses_the_same_report_twice(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     report = {"results": {"m": {"ade_full": 1.0}}}
     (tmp_path / "a.json").write_text(json.dumps(report))
     shutil.copy(tmp_path / "a.json", tmp_path / "b.json")

@@ -16,7 +16,7 @@ import pytest
 from tridentnet.cli import main
 
 
-def capped(*args: str, limit: int = 200_000, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+def capped(*args: str | Path, limit: int = 200_000, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
     """The command line in a process whose files may not grow past ``limit`` bytes (RLIMIT_FSIZE, as
     ``prlimit --fsize`` or ``ulimit -f``): a write past it fails with EFBIG (Python ignores SIGXFSZ)."""
     def cap() -> None:
@@ -33,8 +33,10 @@ def test_a_capped_file_size_ends_in_one_line_and_leaves_no_output(tmp_path: Path
     from tridentnet.osm.town import TownConfig, write_town
 
     write_town(tmp_path / "town.osm", TownConfig(blocks_x=3, blocks_y=3, seed=0))
-    for args, name in ((["map", "semantic", tmp_path / "town.osm", "--out", tmp_path / "world.tif"], "world.tif"),
-                       (["export", model_file, "--format", "torchscript", "--out", tmp_path / "m.pt"], "m.pt")):
+    cases: list[tuple[list[str | Path], str]] = [
+        (["map", "semantic", tmp_path / "town.osm", "--out", tmp_path / "world.tif"], "world.tif"),
+        (["export", model_file, "--format", "torchscript", "--out", tmp_path / "m.pt"], "m.pt")]
+    for args, name in cases:
         result = capped(*args, limit=20_000)
         lines = result.stderr.strip().splitlines()
         assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr[-2000:]

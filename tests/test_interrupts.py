@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -83,7 +84,11 @@ def test_cache_key_reads_a_remembered_file_again_once_it_changes(fixture_dataset
     meta, config, segments = DatasetMeta.load(root), LoaderConfig(), find_splits(root)["test"]
     reads: list[int] = []
     real = hashlib.file_digest
-    monkeypatch.setattr(hashlib, "file_digest", lambda f, name: reads.append(1) or real(f, name))
+    def counted(f: Any, name: str) -> Any:
+        reads.append(1)
+        return real(f, name)
+
+    monkeypatch.setattr(hashlib, "file_digest", counted)
     key = cache_key(segments, meta, config)
     files = len(reads)
     assert files > 10 and cache_key(segments, meta, config) == key and len(reads) == files  # none read twice

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -28,7 +29,7 @@ def test_default_parameter_counts_are_the_papers() -> None:
     assert count_parameters(build_model(ModelConfig(model="tridentnet_v2"))) == 11_482_193
     assert count_parameters(build_model(ModelConfig(model="tridentnet"))) == 16_771_837
     for variant in ("pf", "stpf", "stcpf"):  # variants change the data, not the network
-        assert count_parameters(build_model(ModelConfig(variant=variant))) == 11_482_193  # type: ignore[arg-type]
+        assert count_parameters(build_model(ModelConfig(variant=variant))) == 11_482_193
 
 
 @pytest.mark.parametrize("name", ["tridentnet_v2", "tridentnet"])
@@ -275,7 +276,7 @@ def test_the_conv_stacks_train_channels_last_with_the_values_of_a_plain_nchw_sta
 
     config = dataclasses.replace(ModelConfig(), model="tridentnet")
     torch.manual_seed(0)
-    encoder = build_model(config).plan_encoder.train()
+    encoder: Any = build_model(config).plan_encoder.train()  # the raster encoder's layers, read one by one
     seen: list[bool] = []
     encoder.convs[0].register_forward_pre_hook(
         lambda _, args: seen.append(args[0].is_contiguous(memory_format=torch.channels_last)))

@@ -10,6 +10,7 @@ import pytest
 from tridentnet import TridentError
 from tridentnet.cli import main
 from tridentnet.osm.ingest import read_map
+from tridentnet.osm.projection import LocalFrame
 from tridentnet.osm.town import TownConfig, write_town
 from tridentnet.world.raster import SemanticRaster, read_semantic_map
 from tridentnet.world.render import World, build_world
@@ -26,7 +27,7 @@ def town(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, World]:
     return path, build_world(read_map(path))
 
 
-def _web_mercator_geotiff(path: Path, world: World, frame, colours: bool = False) -> None:
+def _web_mercator_geotiff(path: Path, world: World, frame: LocalFrame, colours: bool = False) -> None:
     """The world resampled onto a Web Mercator grid (EPSG:3857) by an independent route: each pixel centre to
     lat/lon with PROJ's EPSG definitions, then to the map frame with LocalFrame.to_xy, then the nearest class."""
     lo = world.origin + np.array([0.0, -world.raster.shape[0] * world.config.resolution])

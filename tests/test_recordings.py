@@ -47,7 +47,7 @@ def written(drive: tuple[RoadMap, Drive], tmp_path_factory: pytest.TempPathFacto
 
 
 def _wrapped(a: np.ndarray) -> np.ndarray:
-    return np.abs(np.angle(np.exp(1j * a)))
+    return np.asarray(np.abs(np.angle(np.exp(1j * a))))
 
 
 @pytest.mark.parametrize("kind", ["mcap", "mcap file", "sqlite", "ros1", "csv", "gpx"])

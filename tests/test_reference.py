@@ -6,6 +6,7 @@ import json
 import math
 from dataclasses import replace as dataclass_replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -74,11 +75,18 @@ def test_reference_recipe_loss_matches_the_authors_terms(outputs: dict, vector: 
         np.testing.assert_allclose(outputs["eval"][ours].numpy(), vector[f"eval_{theirs}"], rtol=1e-5, atol=1e-5)
 
 
-def _naive_loss(mu, cov, post_logits, prior_logits, y, clamp, mse_mean, winner_takes_all=False, posterior_ce=False):
+
+def grad_of(t: torch.Tensor) -> torch.Tensor:
+    """``t.grad`` after a backward pass (None before one)."""
+    assert t.grad is not None
+    return t.grad
+
+def _naive_loss(mu: Any, cov: Any, post_logits: Any, prior_logits: Any, y: Any, clamp: float, mse_mean: bool,
+                winner_takes_all: bool = False, posterior_ce: bool = False) -> tuple[Any, Any, Any, Any]:
     """Eq. 1 for one sample, from the definition, in float64 loops: mu (K,H,2), cov (K,H,2,2), y (H,2).
     winner_takes_all: the MSE of the mode whose mean squared distance to y is smallest, plus -log p(that mode | m);
     posterior_ce (with it, the default recipe): plus -log q(that mode | m, y)."""
-    def log_softmax(x):
+    def log_softmax(x: Any) -> Any:
         x = x - x.max()
         return x - math.log(sum(math.exp(v) for v in x))
 
@@ -218,7 +226,7 @@ def test_closest_only_likelihood_trains_only_the_winning_mode() -> None:
         mu = means.clone().requires_grad_(True)
         terms = cvae_loss_terms(Modes(mu, cov), logits, logits, target, dataclass_replace(config, ll_modes=modes))
         terms["log_likelihood"][0].backward()
-        results[modes] = (terms["log_likelihood"][0].item(), mu.grad[0, :, 0])
+        results[modes] = (terms["log_likelihood"][0].item(), grad_of(mu)[0, :, 0])
     assert results["closest"][0] == pytest.approx(results["all"][0], rel=1e-12)
     # squared distances to the truth: 50, 1, 41; each weight 1/3, unit covariances
     dist2 = [50.0, 1.0, 41.0]
@@ -230,20 +238,20 @@ def test_closest_only_likelihood_trains_only_the_winning_mode() -> None:
     # the training schedule's per-step override (--ll-closest-from) is the same cut on an "all" config
     mu = means.clone().requires_grad_(True)
     cvae_loss_terms(Modes(mu, cov), logits, logits, target, config, ll_pull=0.0)["log_likelihood"][0].backward()
-    assert torch.equal(mu.grad[0, :, 0], grad)
+    assert torch.equal(grad_of(mu)[0, :, 0], grad)
     # halfway through a --ll-closest-ramp fade: the winner's full score, each loser's r_k * (y - mu_k) halved
     mu = means.clone().requires_grad_(True)
     half = cvae_loss_terms(Modes(mu, cov), logits, logits, target, config, ll_pull=0.5)
     half["log_likelihood"][0].backward()
     assert half["log_likelihood"][0].item() == pytest.approx(results["all"][0], rel=1e-12)
     r = [math.exp(-0.5 * d) / sum(math.exp(-0.5 * e) for e in dist2) for d in dist2]
-    assert mu.grad[0, 1, 0].tolist() == pytest.approx(grad[1].tolist(), rel=1e-12)
-    assert mu.grad[0, 0, 0].tolist() == pytest.approx([0.5 * r[0] * 5.0, 0.5 * r[0] * 5.0], rel=1e-12)
-    assert mu.grad[0, 2, 0].tolist() == pytest.approx([0.5 * r[2] * 4.0, 0.5 * r[2] * 5.0], rel=1e-12)
+    assert grad_of(mu)[0, 1, 0].tolist() == pytest.approx(grad[1].tolist(), rel=1e-12)
+    assert grad_of(mu)[0, 0, 0].tolist() == pytest.approx([0.5 * r[0] * 5.0, 0.5 * r[0] * 5.0], rel=1e-12)
+    assert grad_of(mu)[0, 2, 0].tolist() == pytest.approx([0.5 * r[2] * 4.0, 0.5 * r[2] * 5.0], rel=1e-12)
     # --ll-pull-floor 0.5 alone: the same half share at every step, from the config without a schedule
     mu_floor = means.clone().requires_grad_(True)
     floor = cvae_loss_terms(Modes(mu_floor, cov), logits, logits, target,
                             dataclass_replace(config, ll_modes="closest", ll_pull_floor=0.5))
     floor["log_likelihood"][0].backward()
-    assert torch.equal(mu_floor.grad, mu.grad)
+    assert torch.equal(grad_of(mu_floor), grad_of(mu))
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, cast
 
 import lightning as L
 import pytest
@@ -106,7 +106,7 @@ def test_warm_up_then_schedule() -> None:
     from tridentnet.models import ModelConfig
     from tridentnet.training.module import TrajectoryModule
 
-    def rates(schedule: str) -> list[float]:
+    def rates(schedule: Literal["constant", "cosine"]) -> list[float]:
         module = TrajectoryModule.create(ModelConfig(), OptimConfig(lr=1.0, warmup_steps=4, schedule=schedule))
         module._trainer = type("T", (), {"estimated_stepping_batches": 8, "precision": "32-true"})()
         out = module.configure_optimizers()
@@ -233,7 +233,7 @@ def test_evolving_winner_takes_all_schedule() -> None:
     got = []
     for epoch in range(10):
         for m in (module, plain):
-            m._trainer = SimpleNamespace(max_epochs=10, current_epoch=epoch)
+            m._trainer = cast(Any, SimpleNamespace(max_epochs=10, current_epoch=epoch))
         got.append(module.wta_top_k())
         assert plain.wta_top_k() == 1
     assert got == [12, 7, 4, 3, 2, 1, 1, 1, 1, 1]
@@ -252,7 +252,7 @@ def test_likelihood_cut_schedule() -> None:
 
     config = recipe_model("default")
 
-    def variant(**loss: object) -> TrajectoryModule:
+    def variant(**loss: Any) -> TrajectoryModule:
         return TrajectoryModule.create(dataclasses.replace(config, loss=dataclasses.replace(config.loss, **loss)))
 
     modules = [variant(ll_modes="closest", ll_closest_from=0.4, ll_pull_floor=0.0),
@@ -264,7 +264,7 @@ def test_likelihood_cut_schedule() -> None:
     got: list[list[float]] = [[] for _ in modules]
     for epoch in range(10):
         for m, seen in zip(modules, got, strict=True):
-            m._trainer = SimpleNamespace(max_epochs=10, current_epoch=epoch)
+            m._trainer = cast(Any, SimpleNamespace(max_epochs=10, current_epoch=epoch))
             seen.append(m.ll_pull())
     assert got[:3] == [[1.0] * 4 + [0.0] * 6, [0.0] * 10, [1.0] * 10]
     assert got[3] == pytest.approx([1.0, 1.0, 1.0, 0.75, 0.5, 0.25, 0.0, 0.0, 0.0, 0.0], abs=1e-12)

@@ -6,8 +6,13 @@ authors' layout, targets, cache) -> ``models`` (TridentNetV2, TridentNet) -> ``m
 (Lightning) -> ``cli``.
 """
 
+from typing import TYPE_CHECKING
+
 from tridentnet.errors import TridentError
 from tridentnet.version import __version__
+
+if TYPE_CHECKING:  # what the lazy names below are, for type checkers (at run time: imported on first use)
+    from tridentnet.api import Model, Prediction, Sample, load, read_sample
 
 __all__ = ["Model", "Prediction", "Sample", "TridentError", "__version__", "load", "read_sample"]
 

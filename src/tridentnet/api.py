@@ -189,7 +189,7 @@ def load(path: str | Path, *, device: str | torch.device = "cpu", backend: str =
     """A model from our ``model.safetensors`` or Lightning ``.ckpt``, or from the authors' published
     ``state_dict`` (``.pth`` / ``.pt``, converted on the fly; ``tridentnet import-weights`` saves it).
     ``backend`` ("auto", "eager", "jit", "compile", "autotune", "onnx") and ``precision`` ("auto", "fp32",
-    "bf16", "int8") choose how ``predict`` runs (``tridentnet.models.fast``; results/bench.md has their speed and
+    "bf16", "int8") choose how ``predict`` runs (``tridentnet.models.fast``; results/speed/README.md has their speed and
     accuracy). ``auto`` (the default) is the fastest path that passes the accuracy check on this CPU, measured
     once and cached (``tridentnet.models.auto``); ``backend="eager", precision="fp32"`` is the model as trained."""
     path = Path(path)

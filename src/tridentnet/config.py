@@ -79,66 +79,91 @@ def _shown(value: Any) -> str:
 
 def _coerce(hint: Any, value: Any, name: str) -> Any:
     """``value`` as type ``hint``, or one clear error."""
-    origin = typing.get_origin(hint)
     if hint is Any:
         return value
     if dataclasses.is_dataclass(hint):
         if not isinstance(value, dict):
             raise TridentError(f"{name}: expected a mapping, got {_shown(value)}")
         return from_dict(hint, value, name)  # type: ignore[arg-type]
+    origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(hint)
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _coerce(arg, value, name)
-            except TridentError as err:
-                errors.append(str(err))
-        raise TridentError(errors[0] if errors else f"{name}: unexpected {_shown(value)}")
+        return _coerce_union(typing.get_args(hint), value, name)
     if origin is typing.Literal:
-        choices = typing.get_args(hint)
-        if not isinstance(value, str | int) or isinstance(value, bool) or value not in choices:
-            raise TridentError(f"{name}: expected one of {', '.join(map(str, choices))}, got {_shown(value)}")
-        return value
+        return _coerce_literal(typing.get_args(hint), value, name)
     if origin is tuple:
-        if not isinstance(value, list | tuple):
-            raise TridentError(f"{name}: expected a list, got {_shown(value)}")
-        if len(value) > MAX_SEQUENCE:
-            raise TridentError(f"{name}: expected at most {MAX_SEQUENCE} values, got {len(value)}")
-        args = typing.get_args(hint)
-        element = args[0] if len(args) == 2 and args[1] is Ellipsis else None
-        if element is None and len(args) != len(value):
-            raise TridentError(f"{name}: expected {len(args)} values, got {len(value)}")
-        return tuple(_coerce(element if element is not None else a, v, f"{name}[{i}]")
-                     for i, (a, v) in enumerate(zip(args if element is None else [element] * len(value), value,
-                                                    strict=True)))
+        return _coerce_tuple(typing.get_args(hint), value, name)
     if origin is dict:
-        if not isinstance(value, dict) or len(value) > MAX_SEQUENCE:
-            raise TridentError(f"{name}: expected a mapping of at most {MAX_SEQUENCE} entries, got {_shown(value)}")
-        key_type, value_type = typing.get_args(hint) or (Any, Any)
-        return {_coerce(key_type, k, name): _coerce(value_type, v, f"{name}.{k}") for k, v in value.items()}
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise TridentError(f"{name}: expected true or false, got {_shown(value)}")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise TridentError(f"{name}: expected a whole number, got {_shown(value)}")
-        return value
-    if hint is float:
+        return _coerce_dict(typing.get_args(hint), value, name)
+    scalar = _SCALARS.get(hint)
+    return scalar(value, name) if scalar else value
+
+
+def _coerce_union(args: tuple[Any, ...], value: Any, name: str) -> Any:
+    if value is None and type(None) in args:
+        return None
+    errors = []
+    for arg in args:
+        if arg is type(None):
+            continue
         try:
-            number = float(value) if isinstance(value, int | float) and not isinstance(value, bool) else math.nan
-        except OverflowError:  # an integer beyond any float
-            number = math.nan
-        if not math.isfinite(number):
-            raise TridentError(f"{name}: expected a finite number, got {_shown(value)}")
-        return number
-    if hint is str:
-        if not isinstance(value, str):
-            raise TridentError(f"{name}: expected a string, got {_shown(value)}")
-        return value
+            return _coerce(arg, value, name)
+        except TridentError as err:
+            errors.append(str(err))
+    raise TridentError(errors[0] if errors else f"{name}: unexpected {_shown(value)}")
+
+
+def _coerce_literal(choices: tuple[Any, ...], value: Any, name: str) -> Any:
+    if not isinstance(value, str | int) or isinstance(value, bool) or value not in choices:
+        raise TridentError(f"{name}: expected one of {', '.join(map(str, choices))}, got {_shown(value)}")
     return value
+
+
+def _coerce_tuple(args: tuple[Any, ...], value: Any, name: str) -> tuple[Any, ...]:
+    if not isinstance(value, list | tuple):
+        raise TridentError(f"{name}: expected a list, got {_shown(value)}")
+    if len(value) > MAX_SEQUENCE:
+        raise TridentError(f"{name}: expected at most {MAX_SEQUENCE} values, got {len(value)}")
+    if len(args) == 2 and args[1] is Ellipsis:  # tuple[X, ...]
+        args = (args[0],) * len(value)
+    elif len(args) != len(value):
+        raise TridentError(f"{name}: expected {len(args)} values, got {len(value)}")
+    return tuple(_coerce(a, v, f"{name}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
+
+
+def _coerce_dict(args: tuple[Any, ...], value: Any, name: str) -> dict[Any, Any]:
+    if not isinstance(value, dict) or len(value) > MAX_SEQUENCE:
+        raise TridentError(f"{name}: expected a mapping of at most {MAX_SEQUENCE} entries, got {_shown(value)}")
+    key_type, value_type = args or (Any, Any)
+    return {_coerce(key_type, k, name): _coerce(value_type, v, f"{name}.{k}") for k, v in value.items()}
+
+
+def _as_bool(value: Any, name: str) -> bool:
+    if not isinstance(value, bool):
+        raise TridentError(f"{name}: expected true or false, got {_shown(value)}")
+    return value
+
+
+def _as_int(value: Any, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise TridentError(f"{name}: expected a whole number, got {_shown(value)}")
+    return value
+
+
+def _as_float(value: Any, name: str) -> float:
+    try:
+        number = float(value) if isinstance(value, int | float) and not isinstance(value, bool) else math.nan
+    except OverflowError:  # an integer beyond any float
+        number = math.nan
+    if not math.isfinite(number):
+        raise TridentError(f"{name}: expected a finite number, got {_shown(value)}")
+    return number
+
+
+def _as_str(value: Any, name: str) -> str:
+    if not isinstance(value, str):
+        raise TridentError(f"{name}: expected a string, got {_shown(value)}")
+    return value
+
+
+_SCALARS: dict[Any, typing.Callable[[Any, str], Any]] = {bool: _as_bool, int: _as_int, float: _as_float,
+                                                         str: _as_str}

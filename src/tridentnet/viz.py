@@ -57,7 +57,7 @@ def render_sample(
         top = int(np.argmax(probs))
         best = top if chosen is None else chosen
         for k in sorted(np.argsort(probs), key=lambda k: k in (top, best)):  # the two picks drawn last
-            width = max(1, int(round(1 + 6 * float(probs[k]))))
+            width = max(1, round(1 + 6 * float(probs[k])))
             colour = BEST if k == best else PRIOR_BEST if k == top else MODE
             draw.line([(size * scale / 2, size * scale / 2), *points(means[k])], fill=colour, width=width)
     if target is not None:

@@ -8,7 +8,7 @@ from typing import Any
 from tridentnet.cli import command
 from tridentnet.cli.types import Seed, Threads, latlon_or_node
 from tridentnet.errors import TridentError
-from tridentnet.files import check_output, read_json, write_json
+from tridentnet.files import check_output, read_json, write_json, write_text
 from tridentnet.models.config import BackendChoice, PrecisionChoice
 from tridentnet.runtime.config import ExportFormat
 
@@ -221,6 +221,51 @@ def cmd_bench(*, quick: bool = False, json: str | None = None, device: str = "cp
 
 
 @command()
+def _drive_model_choices(baselines: str, selection: str, model: list[str] | None
+                         ) -> tuple[list[str], list[str], dict[str, str]]:
+    """drive-model's baselines, selection rules and NAME=CHECKPOINT models, each checked."""
+    from tridentnet.runtime.closed_loop import BASELINES
+
+    wanted = [b for b in baselines.split(",") if b and b != "none"]
+    unknown = [b for b in wanted if b not in BASELINES]
+    if unknown:
+        raise TridentError(f"--baselines {unknown[0]}: choose among {', '.join(BASELINES)} (or none)")
+    rules = [r for r in selection.split(",") if r]
+    if not rules or any(r not in ("prior", "drivable") for r in rules):
+        raise TridentError(f"--selection {selection}: prior and/or drivable, comma-separated")
+    models = {}
+    for item in model or []:
+        label, sep, path = item.partition("=")
+        if not sep or not label or not path:
+            raise TridentError(f"--model {item}: expected NAME=CHECKPOINT")
+        models[label] = path
+    return wanted, rules, models
+
+
+def _open_loop_reports(open_loop: list[str] | None, models: dict[str, str]) -> dict[str, Any]:
+    """--open-loop's NAME=EVAL.json reports, read, each for a model given with --model."""
+    evaluations = {}
+    for item in open_loop or []:
+        label, sep, path = item.partition("=")
+        if not sep or label not in models:
+            raise TridentError(f"--open-loop {item}: expected NAME=EVAL.json for a NAME given with --model")
+        evaluations[label] = read_json(Path(path), "an evaluation report")
+    return evaluations
+
+
+def _write_worst(folder: Path, report: dict[str, Any], results: dict[str, Any], world: Any,
+                 experts: dict[str, Any], config: Any) -> None:
+    """Each policy's worst drive as worst-POLICY.png."""
+    from tridentnet.runtime import closed_loop as cl
+
+    for name, rows in ((n, p["drives"]) for n, p in report["policies"].items()):
+        k = cl.worst(rows)
+        result = results[name][k]
+        image = cl.picture(result, world, experts[result.name], config.vehicle,
+                           f"{name}: {result.name}, score {rows[k]['score']:.2f}, {result.ended}")
+        image.save(folder / f"worst-{name.replace(' ', '-').replace('(', '').replace(')', '')}.png", optimize=True)
+
+
 def cmd_drive_model(*, data: str, out: str, map: str = "helsinki", model: list[str] | None = None,
                     baselines: str = "expert,follow-plan,road-centre,constant-curvature",
                     selection: str = "prior,drivable", drives: int | None = 20, split: str = "test",
@@ -261,19 +306,8 @@ def cmd_drive_model(*, data: str, out: str, map: str = "helsinki", model: list[s
         check_output(folder / name, "--out", force)
     if video:
         check_output(Path(video), "--video", force)
-    wanted = [b for b in baselines.split(",") if b and b != "none"]
-    unknown = [b for b in wanted if b not in cl.BASELINES]
-    if unknown:
-        raise TridentError(f"--baselines {unknown[0]}: choose among {', '.join(cl.BASELINES)} (or none)")
-    rules = [r for r in selection.split(",") if r]
-    if not rules or any(r not in ("prior", "drivable") for r in rules):
-        raise TridentError(f"--selection {selection}: prior and/or drivable, comma-separated")
-    models = {}
-    for item in model or []:
-        label, sep, path = item.partition("=")
-        if not sep or not label or not path:
-            raise TridentError(f"--model {item}: expected NAME=CHECKPOINT")
-        models[label] = path
+    wanted, rules, models = _drive_model_choices(baselines, selection, model)
+    evaluations = _open_loop_reports(open_loop, models)  # read before the drives: a bad one fails now, not later
     road_map = read_map(resolve_map(map))
     world, sample, _, routes = cl.test_routes(Path(data), road_map, drives, split)
     source = None
@@ -299,29 +333,18 @@ def cmd_drive_model(*, data: str, out: str, map: str = "helsinki", model: list[s
     results = report.pop("_results")
     folder.mkdir(parents=True, exist_ok=True)
     experts = {r.name: r.expert for r in routes}
-    for name, rows in ((n, p["drives"]) for n, p in report["policies"].items()):
-        k = cl.worst(rows)
-        result = results[name][k]
-        image = cl.picture(result, world, experts[result.name], config.vehicle,
-                           f"{name}: {result.name}, score {rows[k]['score']:.2f}, {result.ended}")
-        image.save(folder / f"worst-{name.replace(' ', '-').replace('(', '').replace(')', '')}.png", optimize=True)
+    _write_worst(folder, report, results, world, experts, config)
     if video:
         first = next((f"{label} ({rules[0]})" for label in models), next(iter(policies)))
         k = cl.worst(report["policies"][first]["drives"])
         cl.animation(results[first][k], world, experts[results[first][k].name], config.vehicle, Path(video))
-    evaluations = {}
-    for item in open_loop or []:
-        label, sep, path = item.partition("=")
-        if not sep or label not in models:
-            raise TridentError(f"--open-loop {item}: expected NAME=EVAL.json for a NAME given with --model")
-        evaluations[label] = read_json(Path(path), "an evaluation report")
     if evaluations:
         report["open_vs_closed"] = cl.open_vs_closed(report, evaluations)
     report.update(data=str(data), map=str(map), fast_paths=paths, machine=cpu_identity()["model"],
                   version=__version__, config=dataclasses.asdict(config))
-    write_json(folder / "closed-loop.json", report, force=force)
+    write_json(folder / "closed-loop.json", report, force=force, what="--out")
     table = cl.markdown(report)
-    (folder / "closed-loop.md").write_text(table)
+    write_text(folder / "closed-loop.md", table, force=True, what="--out")  # checked against --force above
     print(f"closed loop on {len(routes)} routes of {data}/{split} (means, drive-level 95 % intervals):")
     print(table, end="")
     print(f"wrote {folder / 'closed-loop.json'}, {folder / 'closed-loop.md'} and the worst drives' pictures")

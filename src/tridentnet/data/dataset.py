@@ -110,7 +110,7 @@ def split_tail(cache: SplitCache, fraction: float) -> tuple[np.ndarray, np.ndarr
     head, tail = [], []
     for seg in np.unique(segment):
         rows = np.flatnonzero(segment == seg)
-        cut = len(rows) - int(round(len(rows) * fraction))
+        cut = len(rows) - round(len(rows) * fraction)
         head.append(rows[:cut])
         tail.append(rows[cut:])
     if not head:
@@ -125,7 +125,7 @@ def split_validation(cache: SplitCache, fraction: float) -> tuple[np.ndarray, np
     segments = np.unique(segment)
     if len(segments) < 3:
         return split_tail(cache, fraction)
-    count = min(len(segments) - 1, max(1, int(round(len(segments) * fraction))))
+    count = min(len(segments) - 1, max(1, round(len(segments) * fraction)))
     step = len(segments) / count
     held = segments[(np.arange(count) * step + step / 2).astype(np.int64)]
     is_val = np.isin(segment, held)

@@ -69,7 +69,7 @@ def lane_path(maneuver: str, arm: float, step: float = 0.05) -> np.ndarray:
     """Dense points (M, 2) of the right-lane centre through the junction, local frame, heading east first."""
     y0 = -LANE / 2
     if maneuver == "straight":
-        return np.stack([np.arange(-arm, arm + step, step), np.full(int(round(2 * arm / step)) + 1, y0)], -1)
+        return np.stack([np.arange(-arm, arm + step, step), np.full(round(2 * arm / step) + 1, y0)], -1)
     r = TURN_RADIUS[maneuver]
     x_exit = LANE / 2 if maneuver == "left" else -LANE / 2
     x0 = x_exit - r

@@ -69,13 +69,13 @@ def level(name: str) -> PerceptionConfig:
 
 def window_size(crop_size: int) -> int:
     """The window's side, pixels: even, so the crop sits at its centre exactly."""
-    return 2 * int(math.ceil(crop_size * WINDOW_SCALE / 2))
+    return 2 * math.ceil(crop_size * WINDOW_SCALE / 2)
 
 
 def opaque_cells(window: np.ndarray, resolution: float) -> np.ndarray:
     """(W, W) uint8 1 where a ray stops: unknown land, less the patches narrower than MIN_OCCLUDER_M."""
     unknown = (window == SemanticClass.UNKNOWN).astype(np.uint8)
-    k = max(1, int(round(MIN_OCCLUDER_M / resolution)))
+    k = max(1, round(MIN_OCCLUDER_M / resolution))
     return cv2.morphologyEx(unknown, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)))
 
 
@@ -84,8 +84,8 @@ def visible_cells(opaque: np.ndarray, centre: tuple[float, float], radius_px: fl
     ``radius_px``, rays stopping after the first opaque cell where ``occlusion``. One polar warp there and back:
     rows are the rays, columns their radius in pixels."""
     h, w = opaque.shape
-    radii = max(2, int(math.ceil(radius_px)))
-    angles = int(math.ceil(2 * math.pi * radius_px))  # rays: one a pixel at the range's edge
+    radii = max(2, math.ceil(radius_px))
+    angles = math.ceil(2 * math.pi * radius_px)  # rays: one a pixel at the range's edge
     if occlusion:
         polar = cv2.warpPolar(opaque, (radii, angles), centre, radius_px, cv2.WARP_POLAR_LINEAR | cv2.INTER_NEAREST)
         polar[:, :2] = 0  # the sensor's own cell and its neighbour: it stands on the road
@@ -106,7 +106,7 @@ def displace_boundaries(window: np.ndarray, amplitude_px: float, wavelength_px: 
     """The classes resampled through a smooth random displacement (std ``amplitude_px``, varying over
     ``wavelength_px``): interiors stay, boundaries wobble."""
     h, w = window.shape
-    coarse = (max(2, int(math.ceil(h / wavelength_px)) + 1), max(2, int(math.ceil(w / wavelength_px)) + 1))
+    coarse = (max(2, math.ceil(h / wavelength_px) + 1), max(2, math.ceil(w / wavelength_px) + 1))
     field = rng.normal(0.0, amplitude_px, (*coarse, 2)).astype(np.float32)
     dx = cv2.resize(field[..., 0], (w, h), interpolation=cv2.INTER_CUBIC)
     dy = cv2.resize(field[..., 1], (w, h), interpolation=cv2.INTER_CUBIC)
@@ -118,7 +118,7 @@ def miss_thin(window: np.ndarray, share: float, resolution: float, rng: np.rando
     """Each piece of lane marking (a dash, a line) or crosswalk (its stripes together: pieces closer than
     THIN_GAP_M are one) read as road with probability ``share``."""
     thin = np.isin(window, THIN).astype(np.uint8)
-    k = 2 * int(math.ceil(THIN_GAP_M / resolution / 2)) + 1
+    k = 2 * math.ceil(THIN_GAP_M / resolution / 2) + 1
     grouped = cv2.dilate(thin, cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)))
     count, found = cv2.connectedComponents(grouped, connectivity=8)
     labels = np.asarray(found, np.int64)  # (W, W) piece of each pixel, 0 none

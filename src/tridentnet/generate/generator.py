@@ -111,7 +111,7 @@ def preset_config(preset: str, samples: int | None = None, seed: int = 0, sample
     if samples is not None:
         if samples < 2:
             raise TridentError(f"samples {samples}: at least 2 (a train and a test sample)")
-        train = int(round(samples * train / (train + test)))
+        train = round(samples * train / (train + test))
         test = samples - train
     if sample_every < 1:
         raise TridentError(f"sample_every {sample_every}: at least 1")

@@ -295,35 +295,39 @@ def find_recordings(paths: Sequence[str | Path], kind: str | None = None) -> lis
     ``kind`` (bag, csv, gpx) keeps one kind. A drive as a bag and as a table beside it (``X/`` and ``X.csv``, as
     ``generate --recordings`` writes) is read from the bag; the same drive twice otherwise is refused unless
     ``kind`` picks one."""
-    from tridentnet.recordings.ros import is_bag
-
-    kinds = {"bag": (".bag", ".mcap", ".db3"), "csv": (".csv",), "gpx": (".gpx",)}
-    if kind is not None and kind not in kinds:
-        raise TridentError(f"kind: expected one of {', '.join(kinds)}, not {kind!r}")
-
-    def wanted(p: Path) -> bool:
-        if kind is None:
-            return True
-        return is_bag(p) if kind == "bag" else p.suffix.lower() in kinds[kind]
-
+    if kind is not None and kind not in RECORDING_KINDS:
+        raise TridentError(f"kind: expected one of {', '.join(RECORDING_KINDS)}, not {kind!r}")
     found: list[Path] = []
-
-    def walk(p: Path, top: bool) -> None:
-        if is_bag(p) or (p.is_file() and p.suffix.lower() in RECORDING_SUFFIXES):
-            if wanted(p):
-                found.append(p)
-        elif p.is_dir():
-            for child in sorted(p.iterdir()):
-                walk(child, False)
-        elif top:
-            raise TridentError(f"{p}: not a recording (.bag, a ROS 2 bag folder, .db3, .mcap, .csv, .gpx)")
-
     for path in map(Path, paths):
         if not path.exists():
             raise TridentError(f"{path}: no such recording file or folder")
-        walk(path, True)
+        _walk(path, kind, found, top=True)
     if not found:
         raise TridentError(f"no recording found in {', '.join(map(str, paths))}")
+    return _one_per_drive(found)
+
+
+RECORDING_KINDS = {"bag": (".bag", ".mcap", ".db3"), "csv": (".csv",), "gpx": (".gpx",)}
+
+
+def _walk(p: Path, kind: str | None, found: list[Path], top: bool) -> None:
+    """Append to ``found`` the recordings of ``kind`` at or under ``p`` (any kind where ``kind`` is None)."""
+    from tridentnet.recordings.ros import is_bag
+
+    if is_bag(p) or (p.is_file() and p.suffix.lower() in RECORDING_SUFFIXES):
+        if kind is None or (is_bag(p) if kind == "bag" else p.suffix.lower() in RECORDING_KINDS[kind]):
+            found.append(p)
+    elif p.is_dir():
+        for child in sorted(p.iterdir()):
+            _walk(child, kind, found, top=False)
+    elif top:
+        raise TridentError(f"{p}: not a recording (.bag, a ROS 2 bag folder, .db3, .mcap, .csv, .gpx)")
+
+
+def _one_per_drive(found: list[Path]) -> list[Path]:
+    """One recording per drive, sorted: a bag over the table beside it; the same drive twice otherwise refused."""
+    from tridentnet.recordings.ros import is_bag
+
     stems: dict[tuple[Path, str], Path] = {}
     for p in found:
         key = (p.parent, p.stem if p.is_file() else p.name)

@@ -96,7 +96,7 @@ def plan_nodes(road_map: RoadMap, route: Route, spacing: float) -> tuple[np.ndar
         feats.append(set(road_map.features.get(route.nodes[k], set())))
         if k + 1 < len(route.nodes) and spacing > 0:
             gap = float(np.linalg.norm(xy[k + 1] - xy[k]))
-            n = int(math.ceil(gap / spacing - 1e-9))
+            n = math.ceil(gap / spacing - 1e-9)
             for j in range(1, n):
                 pts.append(xy[k] + (xy[k + 1] - xy[k]) * j / n)
                 feats.append(set())
@@ -182,8 +182,8 @@ def raster_grid(road_map: RoadMap, margin: float, resolution: float) -> tuple[np
     covering the roads' bounding box and ``margin`` metres around (the world's own margin)."""
     lo, hi = road_map.bounds()
     origin = np.array([lo[0] - margin, hi[1] + margin])
-    shape = (int(math.ceil((hi[1] - lo[1] + 2 * margin) / resolution)),
-             int(math.ceil((hi[0] - lo[0] + 2 * margin) / resolution)))
+    shape = (math.ceil((hi[1] - lo[1] + 2 * margin) / resolution),
+             math.ceil((hi[0] - lo[0] + 2 * margin) / resolution))
     return origin, shape
 
 

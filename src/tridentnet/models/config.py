@@ -152,7 +152,7 @@ class LossConfig:
     # which modes the mixture log-likelihood trains: "all" (the paper: every mode, weighted per waypoint by
     # its responsibility) or "closest" (the same value, but its gradient reaches only the Gaussians of the mode
     # nearest the truth; the weights q still learn from all of them): losing modes are no longer pulled in, which
-    # keeps the modes apart under long training (results/notebook/learning.md, "What closes the modes")
+    # keeps the modes apart under long training (the recipe notebook, "What closes the modes")
     ll_modes: Literal["all", "closest"] = "all"
     # with ll_modes "closest": the fraction of the run's epochs that still train every mode ("all"), before the
     # cut or the fade (the pull fits the modes to the data fast early on, and closes them only later) (0: from the

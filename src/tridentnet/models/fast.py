@@ -15,7 +15,7 @@ returns the same :class:`~tridentnet.models.Generation`, in float32:
 
 ``tridentnet.models.auto`` picks among them for the CPU it runs on (``backend="auto"``).
 
-Every combination is checked against the eager float32 model (``tests/test_fast.py``); ``results/bench.md``
+Every combination is checked against the eager float32 model (``tests/test_fast.py``); ``results/speed/README.md``
 gives their speed and the test-set metrics of the reduced precisions.
 """
 
@@ -144,7 +144,7 @@ class FastGenerator:
             if backend == "compile":
                 self.module = torch.compile(module, dynamic=False)
             else:  # max-autotune for the encoders only: its GEMM templates miscompiled the decoder's small
-                # products (waypoints off by up to 25 m on a trained model; results/bench.md)
+                # products (waypoints off by up to 25 m on a trained model; results/speed/README.md)
                 context = torch.compile(_Context(work).eval(), dynamic=False, mode="max-autotune")
                 decode = torch.compile(_Decode(work).eval(), dynamic=False)
                 self.module = lambda semantic, plan: decode(context(semantic, plan), semantic)

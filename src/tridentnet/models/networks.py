@@ -134,7 +134,7 @@ class TrajectoryGenerator(nn.Module):
 
         Mixed precision stops here: the encoders (nearly all the arithmetic) may run in bfloat16 (under
         autocast, or converted by tridentnet.models.fast), the CVAE always runs in float32 — its waypoints
-        are metres up to 30 m, which bfloat16's 8-bit mantissa would round to ~0.1 m (results/bench.md)."""
+        are metres up to 30 m, which bfloat16's 8-bit mantissa would round to ~0.1 m (results/speed/README.md)."""
         plan = self._plan(batch)
         h_plan = self.plan_encoder(plan.to(self.plan_encoder_dtype))
         if self.config.inputs == "plan":  # the ablation without the semantic map: nothing of it reaches the CVAE

@@ -4,7 +4,7 @@
 - ``drivable``: the most likely mode whose waypoints all stay off sidewalk and vegetation in the sample's own
   semantic crop (the drivable-area rule of the DAC metric, ``tridentnet.compliance.off_road``); where no mode
   does, the prior's arg-max. The network's inputs are unchanged: the crop is what the model already reads,
-  so the rule runs online as it runs in evaluation (docs/decisions.md, results/notebook/learning.md).
+  so the rule runs online as it runs in evaluation (docs/decisions.md, the recipe notebook).
 """
 
 from __future__ import annotations

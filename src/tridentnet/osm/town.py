@@ -139,7 +139,7 @@ def _street(config: TownConfig, rng: np.random.Generator, b: _Builder, counts: d
     a, c, arterial = link
     pa, pc = grid[a], grid[c]
     length = float(np.linalg.norm(pc - pa))
-    n = max(2, int(math.ceil(length / config.node_spacing)))
+    n = max(2, math.ceil(length / config.node_spacing))
     refs = [junction_ids[a]]
     minor_into_arterial = {}
     if not arterial:  # a residential street meeting an arterial stops there

@@ -106,7 +106,7 @@ def read_bag(path: str | Path, *, topics: Mapping[str, str] | None = None, crs: 
         raise TridentError(f"topics: unknown role {sorted(unknown)[0]!r}; the roles are {', '.join(ROLES)}")
     if not path.exists():
         raise TridentError(f"{path}: no such recording")
-    rows: dict[str, list[tuple[float, ...]]] = {"gps": [], "imu": [], "pose": [], "speed": []}
+    rows: dict[str, list[Row]] = {"gps": [], "imu": [], "pose": [], "speed": []}
     dropped: dict[str, int] = {}
     frames: list[str] = []  # the first pose's frame_id: ours name the poses' CRS there (write_bag)
     try:
@@ -120,30 +120,11 @@ def read_bag(path: str | Path, *, topics: Mapping[str, str] | None = None, crs: 
                 msg: Any = reader.deserialize(raw, conn.msgtype)
                 t = _stamp(msg, bag_ns)
                 if conn is chosen["gps"]:
-                    if msg.status.status == NO_FIX:
-                        _count(dropped, "gps: no fix")
-                        continue
-                    cov = np.asarray(msg.position_covariance, np.float64)
-                    std = float(np.sqrt((cov[0] + cov[4]) / 2)) if msg.position_covariance_type > 0 else np.nan
-                    rows["gps"].append((t, msg.latitude, msg.longitude, std))
+                    _gps_row(msg, t, rows["gps"], dropped)
                 elif conn is chosen["imu"]:
-                    known = msg.orientation_covariance[0] != -1
-                    yaw = _yaw(msg.orientation) if known else np.nan
-                    if known and not np.isfinite(yaw):
-                        _count(dropped, "imu: a zero-length orientation quaternion (its heading; the rate kept)")
-                    rows["imu"].append((t, yaw, msg.angular_velocity.z))
+                    _imu_row(msg, t, rows["imu"], dropped)
                 else:
-                    pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
-                    yaw = _yaw(pose.orientation)
-                    if not np.isfinite(yaw):
-                        _count(dropped, "pose: a zero-length orientation quaternion")
-                        continue
-                    rows["pose"].append((t, pose.position.x, pose.position.y, yaw))
-                    if not frames:
-                        frames.append(str(getattr(getattr(msg, "header", None), "frame_id", "")))
-                    if conn.msgtype == "nav_msgs/msg/Odometry":
-                        v = msg.twist.twist.linear
-                        rows["speed"].append((t, float(np.hypot(v.x, v.y))))
+                    _pose_rows(msg, conn.msgtype, t, rows, dropped, frames)
     except TridentError:
         raise
     except Exception as err:  # rosbags' own errors (a truncated file, a bad header) and what they wrap
@@ -164,6 +145,44 @@ def read_bag(path: str | Path, *, topics: Mapping[str, str] | None = None, crs: 
                      speed=stream("speed", 1), crs=crs if rows["pose"] else None, dropped=dropped).check()
 
 
+Row = tuple[float, ...]
+
+
+def _gps_row(msg: Any, t: float, rows: list[Row], dropped: dict[str, int]) -> None:
+    """A NavSatFix as (t, lat, lon, horizontal std); one without a fix is counted, not kept."""
+    if msg.status.status == NO_FIX:
+        _count(dropped, "gps: no fix")
+        return
+    cov = np.asarray(msg.position_covariance, np.float64)
+    std = float(np.sqrt((cov[0] + cov[4]) / 2)) if msg.position_covariance_type > 0 else np.nan
+    rows.append((t, msg.latitude, msg.longitude, std))
+
+
+def _imu_row(msg: Any, t: float, rows: list[Row], dropped: dict[str, int]) -> None:
+    """An Imu message as (t, yaw, yaw rate); an orientation it does not know (covariance -1) is NaN."""
+    known = msg.orientation_covariance[0] != -1
+    yaw = _yaw(msg.orientation) if known else np.nan
+    if known and not np.isfinite(yaw):
+        _count(dropped, "imu: a zero-length orientation quaternion (its heading; the rate kept)")
+    rows.append((t, yaw, msg.angular_velocity.z))
+
+
+def _pose_rows(msg: Any, msgtype: str, t: float, rows: dict[str, list[Row]], dropped: dict[str, int],
+               frames: list[str]) -> None:
+    """A pose (or an Odometry's pose and speed) as (t, x, y, yaw) and (t, speed); the first one's frame_id kept."""
+    pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
+    yaw = _yaw(pose.orientation)
+    if not np.isfinite(yaw):
+        _count(dropped, "pose: a zero-length orientation quaternion")
+        return
+    rows["pose"].append((t, pose.position.x, pose.position.y, yaw))
+    if not frames:
+        frames.append(str(getattr(getattr(msg, "header", None), "frame_id", "")))
+    if msgtype == "nav_msgs/msg/Odometry":
+        v = msg.twist.twist.linear
+        rows["speed"].append((t, float(np.hypot(v.x, v.y))))
+
+
 def write_bag(path: str | Path, recording: Recording, *, ros1: bool = False, storage: str = "mcap") -> None:
     """``recording`` as a bag at ``path`` (ROS 2: a new folder with ``storage`` "mcap" or "sqlite3"; ROS 1: a
     ``.bag`` file): NavSatFix on /gps/fix, Imu on /imu/data, Odometry (pose and speed) on
@@ -178,7 +197,7 @@ def write_bag(path: str | Path, recording: Recording, *, ros1: bool = False, sto
 
     def header(t: float, frame: str) -> Any:
         sec = int(np.floor(t))
-        return Header(stamp=Time(sec=sec, nanosec=int(round((t - sec) * 1e9))), frame_id=frame)
+        return Header(stamp=Time(sec=sec, nanosec=round((t - sec) * 1e9)), frame_id=frame)
 
     def quat(yaw: float) -> Any:
         return Quaternion(x=0.0, y=0.0, z=float(np.sin(yaw / 2)), w=float(np.cos(yaw / 2)))
@@ -223,10 +242,10 @@ def write_bag(path: str | Path, recording: Recording, *, ros1: bool = False, sto
         with Writer1(path) as w1:
             conns = {topic: w1.add_connection(topic, kind, typestore=store) for topic, kind in msgtype.items()}
             for t, topic, msg in messages:
-                w1.write(conns[topic], int(round(t * 1e9)), store.serialize_ros1(msg, msgtype[topic]))
+                w1.write(conns[topic], round(t * 1e9), store.serialize_ros1(msg, msgtype[topic]))
         return
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     with Writer(path, version=8, storage_plugin=plugin) as w2:
         conns = {topic: w2.add_connection(topic, kind, typestore=store) for topic, kind in msgtype.items()}
         for t, topic, msg in messages:
-            w2.write(conns[topic], int(round(t * 1e9)), store.serialize_cdr(msg, msgtype[topic]))
+            w2.write(conns[topic], round(t * 1e9), store.serialize_cdr(msg, msgtype[topic]))

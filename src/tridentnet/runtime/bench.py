@@ -1,4 +1,4 @@
-"""``tridentnet bench``: the speed table of results/bench.md, measured on the machine it runs on.
+"""``tridentnet bench``: the speed table of results/speed/README.md, measured on the machine it runs on.
 
 Every line is timed after a warm-up, as the median of repeated runs (the spread is the interquartile range),
 with its baselines measured in the same process and interleaved with it, so the ratios hold even on a busy

@@ -250,7 +250,7 @@ def road_centre_policy(resolution: float) -> Policy:
         drivable = np.isin(crop, [int(c) for c in DRIVABLE])
         points, first = [], None
         for x, y in follow_plan_policy(obs):
-            row, col = int(round(centre - x / resolution)), centre - y / resolution
+            row, col = round(centre - x / resolution), centre - y / resolution
             if not 0 <= row < size or not drivable[row].any():
                 points.append([x, y])
                 continue

@@ -37,7 +37,7 @@ class OnlineConfig:
     sample: SampleConfig = field(default_factory=SampleConfig)
     # OpenCV's threads for the crop (cv2.setNumThreads, process-wide; None leaves them): one 400 x 400 warp is
     # faster on one, and OpenCV's pool left spinning slows the model's next call (2 AVX2 cores, int8/onnx:
-    # step p50 8.3 -> 6.9 ms, p99 12.2 -> 8.9 ms; results/bench.md)
+    # step p50 8.3 -> 6.9 ms, p99 12.2 -> 8.9 ms; results/speed/README.md)
     opencv_threads: int | None = 1
 
 

@@ -231,7 +231,7 @@ def _table3(root: Path, quick: bool) -> dict[str, Any]:
         lines.append(f"| {name} | {m['parameters']:,} | {m['batch1_ms']:.2f} ms | {paper[0]} | {paper[1]} |")
     reduction = 1 - measured["TridentNetV2-STPF"]["parameters"] / measured["TridentNet (raster)"]["parameters"]
     lines += ["", f"The graph plan's model has {100 * reduction:.1f} % fewer parameters (the paper: 31 %). The "
-              "fastest path on this CPU is in `tridentnet bench` (results/bench.md)."]
+              "fastest path on this CPU is in `tridentnet bench` (results/speed/README.md)."]
     result = {"markdown": "\n".join(lines), "measured": {"device": device, **measured}}
     write_json(kept, result, force=True, what="Table 3")
     return result
@@ -493,6 +493,52 @@ def _finished(root: Path, sets: dict[str, Any], quick: bool, map_: str | None, q
     return specs, folders, absent
 
 
+def _chosen(only: list[str] | None, models: list[str] | None) -> tuple[list[str], dict[str, Any], list[str]]:
+    """The study files and model labels asked for (comma lists; all where None), each checked."""
+    names = [n for item in only for n in item.split(",") if n] if only else list(STUDY_FILES)
+    for name in names:
+        if name not in STUDY_FILES:
+            raise TridentError(f"only {name}: choose among {', '.join(STUDY_FILES)}")
+    specs = {name: _spec(name) for name in names}
+    labels = {label for name in names for label in specs[name]["models"]}
+    chosen = [m for item in models for m in item.split(",") if m] if models else sorted(labels)
+    for label in chosen:
+        if label not in labels:
+            raise TridentError(f"models {label}: the files chosen have {', '.join(sorted(labels))}")
+    return names, specs, chosen
+
+
+Folders = dict[tuple[str, str, int], tuple[Path, Path]]  # (file, label, seed) -> (run folder, data set)
+
+
+def _collected(specs: dict[str, Any], folders: Folders, cache: Path, map_: str | None
+               ) -> tuple[dict[str, dict[str, dict[str, list[dict[str, Any]]]]], dict[str, dict[str, list[Any]]]]:
+    """The finished runs' evaluation reports (file -> selection -> label -> one per seed) and analyses."""
+    reports: dict[str, dict[str, dict[str, list[dict[str, Any]]]]] = {
+        name: {s: {label: [] for label in specs[name]["models"]} for s in SELECTIONS} for name in specs}
+    analyses: dict[str, dict[str, list[dict[str, Any]]]] = {name: {label: [] for label in specs[name]["models"]}
+                                                            for name in specs}
+    for (name, label, _), (run, data) in folders.items():  # in seed order
+        analyses[name][label].append(_analysis(run, data, cache, map_))
+        for selection in SELECTIONS:
+            reports[name][selection][label].append(read_json(run / f"eval-{selection}.json", "evaluation report"))
+    return reports, analyses
+
+
+def _figures_of(root: Path, folders: Folders, reports: dict[str, Any], cache: Path, map_: str | None
+                ) -> dict[str, Any]:
+    """Figures 4 and 5 from the first table with a finished STPF seed 0 (none without one)."""
+    figure_table = next((n for n in FIGURE_TABLES if (n, "stpf", 0) in folders), None)
+    if figure_table is None:
+        return {}
+    runs = {}
+    for label in ("tridentnet", "stpf"):  # each drawn under its model's name
+        if (figure_table, label, 0) in folders:
+            first = reports[figure_table]["prior"][label][0]
+            runs[next(iter(first["results"]))] = folders[(figure_table, label, 0)][0]
+    return _figures(root, figure_table, folders[(figure_table, "stpf", 0)][1], runs, cache, map_)
+
+
 def run_paper(train: Commands, *, out: str, seeds: int = 3, quick: bool = False, only: list[str] | None = None,
               models: list[str] | None = None, map_: str | None = None, report_only: bool = False, jobs: int = 1,
               restore: str | None = None, publish: str | None = None, executor: str = "pool",
@@ -511,16 +557,7 @@ def run_paper(train: Commands, *, out: str, seeds: int = 3, quick: bool = False,
               file=sys.stderr, flush=True)
     sets = _spec("data")
     quick_train = sets["quick"]["train"] if quick else {}
-    names = [n for item in only for n in item.split(",") if n] if only else list(STUDY_FILES)
-    for name in names:
-        if name not in STUDY_FILES:
-            raise TridentError(f"only {name}: choose among {', '.join(STUDY_FILES)}")
-    specs = {name: _spec(name) for name in names}
-    labels = {label for name in names for label in specs[name]["models"]}
-    chosen = [m for item in models for m in item.split(",") if m] if models else sorted(labels)
-    for label in chosen:
-        if label not in labels:
-            raise TridentError(f"models {label}: the files chosen have {', '.join(sorted(labels))}")
+    names, specs, chosen = _chosen(only, models)
     # seed by seed within each file: a study cut short holds every chosen model at the same seeds
     todo = [(name, label, seed) for name in names
             for seed in range(1 if quick else specs[name].get("seeds", seeds))
@@ -561,26 +598,10 @@ def run_paper(train: Commands, *, out: str, seeds: int = 3, quick: bool = False,
                            f"make them again by restoring {publish} (no report written, nothing published)")
     if not folders:
         raise TridentError(f"{root}: no finished run of the study yet; nothing to report (nothing written)")
-    names = list(specs)
-    reports: dict[str, dict[str, dict[str, list[dict[str, Any]]]]] = {
-        name: {s: {label: [] for label in specs[name]["models"]} for s in SELECTIONS} for name in names}
-    analyses: dict[str, dict[str, list[dict[str, Any]]]] = {name: {label: [] for label in specs[name]["models"]}
-                                                            for name in names}
-    for (name, label, _), (run, data) in folders.items():  # in seed order
-        analyses[name][label].append(_analysis(run, data, cache, map_))
-        for selection in SELECTIONS:
-            reports[name][selection][label].append(read_json(run / f"eval-{selection}.json", "evaluation report"))
+    reports, analyses = _collected(specs, folders, cache, map_)
     oracles = {name: _oracle(root, made(specs[name]["data"]), cache, map_)
-               for name in names if name in PAPER_FILES}
-    figure_table = next((n for n in FIGURE_TABLES if (n, "stpf", 0) in folders), None)
-    figures: dict[str, Any] = {}
-    if figure_table is not None:
-        runs = {}
-        for label in ("tridentnet", "stpf"):  # each drawn under its model's name
-            if (figure_table, label, 0) in folders:
-                first = reports[figure_table]["prior"][label][0]
-                runs[next(iter(first["results"]))] = folders[(figure_table, label, 0)][0]
-        figures = _figures(root, figure_table, folders[(figure_table, "stpf", 0)][1], runs, cache, map_)
+               for name in specs if name in PAPER_FILES}
+    figures = _figures_of(root, folders, reports, cache, map_)
     table3 = _table3(root, quick)
     write_report(root, specs, reports, analyses, oracles, figures, table3, seeds=seeds, quick=quick,
                  wall_s=time.perf_counter() - began, folders=folders, report_only=report_only)

@@ -321,18 +321,57 @@ def train(data: str | Path, out: str | Path, model: ModelConfig, optim: OptimCon
         return _train(data, out, model, optim, config, loader, cache_dir, resume, extra_callbacks, augment)
 
 
+def _check_resume(resume: Path, model: ModelConfig, optim: OptimConfig, augment: AugmentConfig,
+                  loader: LoaderConfig) -> None:
+    """A checkpoint to resume from: the same model, with its optimiser's state, of the same run."""
+    raw = read_checkpoint(resume)
+    resumed = ModelConfig.from_dict(raw["hyper_parameters"]["model"])
+    if (resumed.model, resumed.variant) != (model.model, model.variant):
+        raise TridentError(f"{resume}: holds a {resumed.name} model, not {model.name}")
+    if "optimizer_states" not in raw:
+        raise TridentError(f"{resume}: holds weights only; resume from RUN/checkpoints/last.ckpt")
+    _check_same_run(resume, raw["hyper_parameters"], model, optim, augment, loader)
+
+
+def _set_epochs_for_steps(trainer: L.Trainer, datamodule: TrajectoryDataModule, config: TrainConfig) -> None:
+    """A length given in steps as the fewest whole epochs that make it, on this data set and these devices."""
+    if not config.steps:
+        raise TridentError("train: give a training length, in epochs or in steps")
+    datamodule.setup("fit")
+    samples = len(datamodule.datasets["train"])
+    epochs = epochs_for_steps(config.steps, samples, config.batch_size, trainer.world_size,
+                              config.limit_train_batches)
+    trainer.fit_loop.max_epochs = epochs
+    if trainer.is_global_zero:
+        print(f"training {epochs} epochs: the fewest that make {config.steps} steps of {config.batch_size} "
+              f"on {samples} samples and {trainer.world_size} device(s)", file=sys.stderr)
+
+
+def _fit(trainer: L.Trainer, module: TrajectoryModule, datamodule: TrajectoryDataModule, resume: Path | None,
+         out: Path) -> None:
+    """``trainer.fit``: a write the machine refused names the run's folder; Ctrl-C is an interrupt."""
+    # weights_only: Lightning reloads the file itself; never let it unpickle arbitrary objects
+    try:
+        trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resume else None, weights_only=True)
+    except OSError as err:  # a checkpoint or a log that could not be written: name the run's folder
+        err.filename = err.filename or str(out)
+        raise
+    except SystemExit as exc:  # Lightning's own Ctrl-C handling ends in sys.exit(1): report it as an interrupt
+        if trainer.interrupted:
+            raise KeyboardInterrupt(f"training interrupted; {out / 'checkpoints' / 'last.ckpt'} holds the last "
+                                    "finished epoch (resume from it)") from exc
+        raise
+    finally:
+        for callback in getattr(trainer, "callbacks", []):  # set by Lightning at run time
+            if isinstance(callback, CtrlCCallback):
+                callback.ctrl_c.restore()
+
+
 def _train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config: TrainConfig,
            loader: LoaderConfig | None, cache_dir: Path | None, resume: Path | None,
            extra_callbacks: list[Any] | None, augment: AugmentConfig) -> dict[str, Any]:
     if resume is not None:
-        raw = read_checkpoint(resume)
-        resumed = ModelConfig.from_dict(raw["hyper_parameters"]["model"])
-        if (resumed.model, resumed.variant) != (model.model, model.variant):
-            raise TridentError(f"{resume}: holds a {resumed.name} model, not {model.name}")
-        if "optimizer_states" not in raw:
-            raise TridentError(f"{resume}: holds weights only; resume from RUN/checkpoints/last.ckpt")
-        _check_same_run(resume, raw["hyper_parameters"], model, optim, augment,
-                        loader_for(model, loader))
+        _check_resume(resume, model, optim, augment, loader_for(model, loader))
     logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
     for noise in (".*LeafSpec.*", ".*smaller than the logging interval.*", ".*does not have many workers.*"):
         warnings.filterwarnings("ignore", message=noise)
@@ -351,16 +390,7 @@ def _train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config
         err.filename = err.filename or str(cache_dir or "the cache folder")
         raise
     if config.epochs is None:
-        if not config.steps:
-            raise TridentError("train: give a training length, in epochs or in steps")
-        datamodule.setup("fit")
-        samples = len(datamodule.datasets["train"])
-        epochs = epochs_for_steps(config.steps, samples, config.batch_size, trainer.world_size,
-                                  config.limit_train_batches)
-        trainer.fit_loop.max_epochs = epochs
-        if trainer.is_global_zero:
-            print(f"training {epochs} epochs: the fewest that make {config.steps} steps of {config.batch_size} "
-                  f"on {samples} samples and {trainer.world_size} device(s)", file=sys.stderr)
+        _set_epochs_for_steps(trainer, datamodule, config)
     loader_config = loader_for(model, loader)
     provenance = {"version": __version__, "data": str(Path(data).resolve()),
                   "train_cache": datamodule._cache(datamodule.train_split).path.name}  # split-<content hash>
@@ -370,21 +400,7 @@ def _train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config
         write_json(out / RUN_FILE, {"kind": "tridentnet run", "model": model.to_dict(), "optim": to_dict(optim),
                                     "augment": to_dict(augment), "loader": to_dict(loader_config),
                                     "train": to_dict(config), "provenance": provenance}, what="the run file")
-    # weights_only: Lightning reloads the file itself; never let it unpickle arbitrary objects
-    try:
-        trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resume else None, weights_only=True)
-    except OSError as err:  # a checkpoint or a log that could not be written: name the run's folder
-        err.filename = err.filename or str(out)
-        raise
-    except SystemExit as exc:  # Lightning's own Ctrl-C handling ends in sys.exit(1): report it as an interrupt
-        if trainer.interrupted:
-            raise KeyboardInterrupt(f"training interrupted; {out / 'checkpoints' / 'last.ckpt'} holds the last "
-                                    "finished epoch (resume from it)") from exc
-        raise
-    finally:
-        for callback in getattr(trainer, "callbacks", []):  # set by Lightning at run time
-            if isinstance(callback, CtrlCCallback):
-                callback.ctrl_c.restore()
+    _fit(trainer, module, datamodule, resume, out)
     summary: dict[str, Any] = {"model": model.name, "epochs": trainer.current_epoch, "steps": trainer.global_step,
                                "out": str(out)}
     best = trainer.checkpoint_callbacks[1]

@@ -157,7 +157,7 @@ class SemanticRaster:
                 res = abs(transform.a)
                 if not math.isclose(abs(transform.e), res, rel_tol=1e-6):  # make the pixels square
                     transform = rasterio.Affine(res, 0.0, transform.c, 0.0, -res, transform.f)
-                    height = int(math.ceil(height * abs(transform.e) / res))
+                    height = math.ceil(height * abs(transform.e) / res)
                 _check_pixels(path, width, height, "its reprojection onto the map's frame")
                 out = np.zeros((height, width), np.uint8)
                 reproject(ids, out, src_transform=src.transform, src_crs=src.crs, src_nodata=None,
@@ -244,7 +244,7 @@ class TiledGeoTiff:
                                                                *src.bounds, **kwargs)
         res = abs(transform.a)
         if not math.isclose(abs(transform.e), res, rel_tol=1e-6):  # square pixels, as the whole read makes
-            height = int(math.ceil(height * abs(transform.e) / res))
+            height = math.ceil(height * abs(transform.e) / res)
         self.resolution = res
         self.origin = np.array([transform.c, transform.f])
         self.shape = (height, width)

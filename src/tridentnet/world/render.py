@@ -99,7 +99,7 @@ class _Canvas:
         return np.asarray(np.round(self.world.to_pixel(points) * (1 << _SHIFT)).astype(np.int32))
 
     def line(self, points: np.ndarray, width_m: float, cls: int) -> None:
-        thickness = max(1, int(round(width_m / self.r)))
+        thickness = max(1, round(width_m / self.r))
         cv2.polylines(self.world.raster, [self._pts(points)], False, int(cls), thickness, cv2.LINE_8, _SHIFT)
 
     def polygon(self, points: np.ndarray, cls: int) -> None:
@@ -107,7 +107,7 @@ class _Canvas:
 
     def disc(self, centre: np.ndarray, radius_m: float, cls: int) -> None:
         c = self._pts(centre[None])[0]
-        cv2.circle(self.world.raster, (int(c[0]), int(c[1])), int(round(radius_m / self.r * (1 << _SHIFT))),
+        cv2.circle(self.world.raster, (int(c[0]), int(c[1])), round(radius_m / self.r * (1 << _SHIFT)),
                    int(cls), -1, cv2.LINE_8, _SHIFT)
 
 

@@ -4,7 +4,7 @@
 A recipe fixes the model's numerical choices (bounds, plan scaling, loss balance), the optimiser's
 schedule and the training length. It is saved with the weights (``ModelConfig.recipe``) and reported by
 ``evaluate``. Every departure of ``default`` from ``reference`` is listed in docs/decisions.md and measured
-in results/notebook/learning.md. ``tridentnet train --recipe NAME --print-config`` shows a recipe applied.
+in the recipe notebook (docs/decisions.md). ``tridentnet train --recipe NAME --print-config`` shows a recipe applied.
 """
 
 from __future__ import annotations
