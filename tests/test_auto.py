@@ -86,7 +86,7 @@ def test_the_choice_is_cached_per_cpu_and_model(net, inputs, measuring: Path,  #
     assert len(record) == 1 and next(iter(record.values()))["backend"] == first.backend
     calls: list[str] = []
 
-    def stub(model, paths, inputs=None):  # type: ignore[no-untyped-def]
+    def stub(model, paths, inputs=None, how=None):  # type: ignore[no-untyped-def]
         calls.append(model.config.recipe)
         return auto.Choice("fp32", "eager", "stub")
 
@@ -169,3 +169,43 @@ def test_a_disturbed_path_marks_the_choice_busy(net, inputs, monkeypatch: pytest
 def test_the_spread_of_timings() -> None:
     """The interquartile range over the median, by hand: quartiles of 1..9 (exclusive method) are 2.5 and 7.5."""
     assert auto.spread([float(x) for x in range(1, 10)]) == pytest.approx((7.5 - 2.5) / 5.0)
+
+
+def test_each_path_is_timed_as_its_caller_calls_it(net, inputs) -> None:  # type: ignore[no-untyped-def]
+    """A caller whose own work around a path makes the fast paths slow (here, 20 ms added to every call of
+    anything but eager): measured as that caller calls them, eager float32 is chosen, and the paths' timings
+    carry the caller's cost."""
+    import time
+
+    def call(fn, prepared):  # type: ignore[no-untyped-def]
+        if getattr(fn, "__name__", "") != "eager_fn":  # a FastGenerator
+            time.sleep(0.02)
+        return fn(*prepared)
+
+    slow = auto.HowCalled(prepare=lambda semantic, plan: (semantic, plan), call=call)
+    choice = auto.measure(net, FEW, inputs, how=slow)
+    assert choice.path == "fp32/eager", choice.timings_ms
+    assert min(v for k, v in choice.timings_ms.items() if k != "fp32/eager") > 20.0
+
+
+def test_predict_is_what_auto_times(model_file: Path) -> None:
+    """api.Model's timing call is predict's own path (checks, batching, arrays out) on a Sample built from a
+    model input; for the graph model and the raster baseline alike."""
+    import numpy as np
+
+    from tridentnet.api import Model, load
+
+    for model in (load(model_file, backend="eager", precision="fp32"),
+                  Model(build_model(recipe_model("default").__class__(model="tridentnet")).eval(), backend="eager",
+                        precision="fp32")):
+        batch = example_batch(model.config, 1, seed=0)
+        if model.net.plan_key == "raster":  # the baseline reads a route raster instead of the graph
+            size = model.config.raster_size
+            batch = {"semantic": batch["semantic"],
+                     "raster": torch.randint(0, 256, (1, 3, size, size), dtype=torch.uint8,
+                                             generator=torch.Generator().manual_seed(0))}
+        sample = model._timing_sample(batch["semantic"], batch[model.net.plan_key])
+        timed = model._predictions(model._eager, [sample])[0]
+        direct = model.net.generate(batch)
+        assert np.array_equal(timed.trajectory, direct.trajectory[0].numpy())
+        assert np.array_equal(model.predict(sample).modes, timed.modes)

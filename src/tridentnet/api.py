@@ -13,7 +13,7 @@ was expected, instead of failing deep inside a layer.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import overload
@@ -23,10 +23,21 @@ import torch
 
 from tridentnet.data.layout import GRAPHS, ROUTED, SEMANTIC, read_graph, read_routed, read_semantic
 from tridentnet.data.meta import META_FILE, Conventions, DatasetMeta
-from tridentnet.data.plan import PRESENT, plan_features, plan_from_graph
+from tridentnet.data.plan import (
+    CROSSING,
+    FEATURE_CROSSING,
+    FEATURE_STOP_OR_SIGNAL,
+    FEATURE_TRAVERSED,
+    PRESENT,
+    STOP_OR_SIGNAL,
+    TRAVERSED,
+    plan_features,
+    plan_from_graph,
+)
 from tridentnet.errors import TridentError
 from tridentnet.geometry import GEOMETRY
 from tridentnet.models import ModelConfig, TrajectoryGenerator
+from tridentnet.models.networks import Generation
 from tridentnet.semantic import PALETTE
 
 
@@ -101,9 +112,11 @@ class Model:
         from tridentnet.training.calibration import MapInputs  # the check and int8 calibration inputs: the map's
 
         if "auto" in (backend, precision):
-            from tridentnet.models.auto import choose
+            from tridentnet.models.auto import HowCalled, choose
 
-            self.choice = choose(self.net, precision, backend, inputs=MapInputs())
+            # each path timed as predict will call it: the checks, the batching and the arrays out included
+            how = HowCalled(prepare=self._timing_sample, call=lambda fn, sample: self._predictions(fn, [sample]))
+            self.choice = choose(self.net, precision, backend, inputs=MapInputs(), how=how)
             precision, backend = self.choice.precision, self.choice.backend
         self.precision, self.backend = precision, backend
         if backend != "eager" or precision != "fp32":  # tridentnet.models.fast: a faster copy for predict
@@ -174,14 +187,38 @@ class Model:
         samples: list[Sample] = [sample] if isinstance(sample, Sample) else list(sample)
         if not samples or not all(isinstance(s, Sample) for s in samples):
             raise TridentError("predict: expected a Sample or a non-empty list of Samples (tridentnet.read_sample)")
+        out = self._predictions(self._fast or self._eager, samples)
+        return out[0] if single else out
+
+    def _eager(self, semantic: torch.Tensor, plan: torch.Tensor) -> Generation:
+        return self.net.generate({"semantic": semantic, self.net.plan_key: plan})
+
+    def _predictions(self, fn: Callable[[torch.Tensor, torch.Tensor], Generation],
+                     samples: Sequence[Sample]) -> list[Prediction]:
+        """``samples`` checked, batched and run through path ``fn``, the modes as arrays."""
         batch = self._batch(samples)
         with torch.inference_mode():
-            gen = self._fast(batch["semantic"], batch[self.net.plan_key]) if self._fast else self.net.generate(batch)
-        out = [Prediction(modes=gen.means[i].cpu().numpy(), covariances=gen.covariances[i].cpu().numpy(),
-                          probabilities=gen.probabilities[i].cpu().numpy(), trajectory=gen.trajectory[i].cpu().numpy(),
-                          best=int(gen.chosen[i]))
-               for i in range(len(samples))]
-        return out[0] if single else out
+            gen = fn(batch["semantic"], batch[self.net.plan_key])
+        return [Prediction(modes=gen.means[i].cpu().numpy(), covariances=gen.covariances[i].cpu().numpy(),
+                           probabilities=gen.probabilities[i].cpu().numpy(),
+                           trajectory=gen.trajectory[i].cpu().numpy(), best=int(gen.chosen[i]))
+                for i in range(len(samples))]
+
+    def _timing_sample(self, semantic: torch.Tensor, plan: torch.Tensor) -> Sample:
+        """A Sample of the shapes ``predict`` reads, from a batch-1 model input (semantic (1, S, S) uint8; plan
+        (1, P + F, 3) graph features or (1, 3, R, R) raster), for timing the paths as ``predict`` runs them."""
+        crop = semantic[0].cpu().numpy()
+        if self.net.plan_key == "raster":
+            xy, flags = np.zeros((self.config.graph.nodes, 2), np.float32), np.full(self.config.graph.nodes, PRESENT,
+                                                                                    np.uint8)
+            return Sample(crop, xy, flags, raster=plan[0].cpu().numpy())
+        features = plan[0].cpu().numpy()  # (N, 3): x, y, code; an empty slot all 0
+        code = np.rint(features[:, 2]).astype(np.int64)
+        flags = np.where(np.abs(features).sum(1) > 0, PRESENT, 0) | np.select(
+            [code == FEATURE_TRAVERSED, code == FEATURE_STOP_OR_SIGNAL, code == FEATURE_CROSSING],
+            [TRAVERSED, STOP_OR_SIGNAL, CROSSING], 0)  # the flags plan_features makes these codes of again
+        flags[0] |= PRESENT  # a plan with no node is refused (an empty slot stays all 0 either way)
+        return Sample(crop, features[:, :2].astype(np.float32), flags.astype(np.uint8))
 
 
 def load(path: str | Path, *, device: str | torch.device = "cpu", backend: str = "auto",

@@ -25,6 +25,7 @@ import os
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -43,6 +44,22 @@ CHECK_SEED = 1  # the calibration crops are seed 0: the check reads other ones
 ROUNDS, CALLS, WARM = 8, 12, 3  # 96 timed batch-1 calls a candidate, after 3 untimed in each round
 BUSY_LOAD = 0.5  # a 1-minute load average over this share of the cores (beyond the timing's own thread) is busy
 BUSY_SPREAD = 0.3  # a path whose timings' interquartile range exceeds this share of their median was disturbed
+
+
+PathFn = Callable[[torch.Tensor, torch.Tensor], Generation]  # semantic, plan -> the modes
+
+
+@dataclass(frozen=True)
+class HowCalled:
+    """How the caller will call the chosen path, so that ``measure`` times that: ``prepare`` makes the caller's
+    input from a batch-1 (semantic, plan) once, outside the timing; ``call(fn, prepared)`` is one timed call of
+    path ``fn`` as the caller makes it (``api.Model`` times ``predict``'s checks, batching and numpy outputs)."""
+
+    prepare: Callable[[torch.Tensor, torch.Tensor], Any]
+    call: Callable[[PathFn, Any], object]
+
+
+DIRECT = HowCalled(prepare=lambda semantic, plan: (semantic, plan), call=lambda fn, inputs: fn(*inputs))
 
 
 @dataclass
@@ -127,21 +144,21 @@ def check(got: Generation, want: Generation, precision: str) -> str | None:
 
 
 def _time_batch1(paths: dict[str, Any], inputs: tuple[torch.Tensor, torch.Tensor],
-                 rounds: int = ROUNDS) -> dict[str, list[float]]:
-    """Every call's seconds, by path, over interleaved rounds at batch 1."""
-    semantic, plan = inputs[0][:1], inputs[1][:1]
+                 rounds: int = ROUNDS, how: HowCalled = DIRECT) -> dict[str, list[float]]:
+    """Every call's seconds, by path, over interleaved rounds at batch 1, each call made as ``how`` says."""
+    prepared = how.prepare(inputs[0][:1], inputs[1][:1])
     for fn in paths.values():
         for _ in range(3):
-            fn(semantic, plan)
+            how.call(fn, prepared)
     samples: dict[str, list[float]] = {name: [] for name in paths}
     order = list(paths.items())
     for r in range(rounds):  # every other round in reverse order: no path always follows the same one
         for name, fn in order if r % 2 == 0 else order[::-1]:
             for _ in range(WARM):  # untimed: the previous path's threads may still spin (runtime.bench.compare)
-                fn(semantic, plan)
+                how.call(fn, prepared)
             for _ in range(CALLS):
                 start = time.perf_counter()
-                fn(semantic, plan)
+                how.call(fn, prepared)
                 samples[name].append(time.perf_counter() - start)
     return samples
 
@@ -162,10 +179,11 @@ def machine_load() -> float:
 
 
 def choose(net: TrajectoryGenerator, precision: str = "auto", backend: str = "auto", *,
-           refresh: bool = False, inputs: Inputs | InputSource | None = None) -> Choice:
+           refresh: bool = False, inputs: Inputs | InputSource | None = None, how: HowCalled = DIRECT) -> Choice:
     """The path ``FastGenerator`` should run for ``net`` here (cached per CPU; ``refresh`` measures again).
     ``inputs``: the check inputs, or a source asked for them only when the paths are measured (it also
-    calibrates the int8 graph); needed unless the choice is cached or pinned."""
+    calibrates the int8 graph); needed unless the choice is cached or pinned. ``how``: how the caller will call
+    the path, as it is timed."""
     for value, allowed, what in ((precision, PRECISIONS, "precision"), (backend, BACKENDS, "backend")):
         if value != "auto" and value not in allowed:
             raise TridentError(f"unknown {what} {value!r}; choose auto or one of {', '.join(allowed)}")
@@ -192,19 +210,20 @@ def choose(net: TrajectoryGenerator, precision: str = "auto", backend: str = "au
                 return kept
     print("tridentnet: timing the inference paths on this CPU, once (about a minute; cached in "
           f"{user_cache_dir() / CACHE_FILE})", file=sys.stderr, flush=True)
-    choice = measure(net, candidates(precision, backend), inputs)
+    choice = measure(net, candidates(precision, backend), inputs, how=how)
     _write_cache(key, choice)
     return choice
 
 
 def measure(net: TrajectoryGenerator, paths: list[tuple[str, str]], inputs: Inputs | InputSource | None,
-            rounds: int = ROUNDS) -> Choice:
+            rounds: int = ROUNDS, how: HowCalled = DIRECT) -> Choice:
     """Build, check and time ``paths`` against eager float32, the baseline: each path alone beside eager (built,
     checked, timed over ``rounds`` interleaved rounds, then freed, so that no other path's threads or sessions
     slow it: with four paths alive in one process fp32/jit ran 2.3x and int8/jit 6x slower), as its speed-up
     over eager in that one run; the fastest of ``paths`` that passes, or eager float32 where none does. The load
     average and each path's spread say whether the machine was busy (``Choice.busy``). ``inputs``: the check
-    set, or a source of it and of the int8 graph's calibration set (``models.inputs``)."""
+    set, or a source of it and of the int8 graph's calibration set (``models.inputs``). Each call is timed as
+    ``how`` makes it (the caller's own conversions around the path included: ``HowCalled``)."""
     if inputs is None:
         raise TridentError("timing the inference paths needs check inputs (a data set's, or an input source such "
                            "as tridentnet.training.calibration.MapInputs())")
@@ -237,7 +256,7 @@ def measure(net: TrajectoryGenerator, paths: list[tuple[str, str]], inputs: Inpu
             rejected[name] = why
         else:
             with torch.inference_mode():
-                times = _time_batch1({"fp32/eager": eager_fn, name: fast}, inputs, rounds)
+                times = _time_batch1({"fp32/eager": eager_fn, name: fast}, inputs, rounds, how)
             eager_runs.append(statistics.median(times["fp32/eager"]))
             ratios[name] = statistics.median(times[name]) / eager_runs[-1]
             spreads[name] = spread(times[name])
@@ -247,7 +266,7 @@ def measure(net: TrajectoryGenerator, paths: list[tuple[str, str]], inputs: Inpu
         load = max(load, machine_load())
     if not eager_runs:  # nothing but eager passed (or was asked): eager timed alone
         with torch.inference_mode():
-            times = _time_batch1({"fp32/eager": eager_fn}, inputs, rounds)
+            times = _time_batch1({"fp32/eager": eager_fn}, inputs, rounds, how)
         eager_runs.append(statistics.median(times["fp32/eager"]))
         spreads["fp32/eager"] = spread(times["fp32/eager"])
     eager = round(statistics.median(eager_runs) * 1e3, 3)
