@@ -136,16 +136,16 @@ def test_the_expert_is_the_ceiling_and_the_baselines_drive(town_data: tuple[Path
 def test_drive_model_command_writes_its_report_and_pictures(town_data: tuple[Path, Path], model_file: Path,
                                                            tmp_path: Path) -> None:
     town, data = town_data
-    out = tmp_path / "cl"
+    out = tmp_path / "cl"  # the GIF inside the --out this run makes
     assert main(["drive-model", "--data", str(data), "--map", str(town), "--drives", "1", "--out", str(out),
                  "--model", f"stpf={model_file}", "--baselines", "expert", "--selection", "prior",
-                 "--backend", "eager", "--precision", "fp32", "--video", str(tmp_path / "drive.gif")]) == 0
+                 "--backend", "eager", "--precision", "fp32", "--video", str(out / "drive.gif")]) == 0
     report = json.loads((out / "closed-loop.json").read_text())
     assert set(report["policies"]) == {"expert", "stpf (prior)"} and report["fast_paths"] == {"stpf": "fp32/eager"}
     assert (out / "worst-stpf-prior.png").is_file() and (out / "worst-expert.png").is_file()
     from PIL import Image
 
-    with Image.open(tmp_path / "drive.gif") as gif:
+    with Image.open(out / "drive.gif") as gif:
         assert getattr(gif, "n_frames", 1) > 5  # an animated GIF's frame count
 
 

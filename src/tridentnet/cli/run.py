@@ -304,8 +304,8 @@ def cmd_drive_model(*, data: str, out: str, map: str = "helsinki", model: list[s
         raise TridentError(f"{out}: is a file; --out is a folder")
     for name in ("closed-loop.json", "closed-loop.md") if folder.is_dir() else ():
         check_output(folder / name, "--out", force)
-    if video:
-        check_output(Path(video), "--video", force)
+    if video and not (Path(video).parent.resolve() == folder.resolve() and not folder.exists()):
+        check_output(Path(video), "--video", force)  # (one inside the --out folder this run makes is new)
     wanted, rules, models = _drive_model_choices(baselines, selection, model)
     evaluations = _open_loop_reports(open_loop, models)  # read before the drives: a bad one fails now, not later
     road_map = read_map(resolve_map(map))
