@@ -377,3 +377,17 @@ def test_route_and_generate_from_the_command_line(tmp_path: Path, capsys: pytest
     assert main(["generate", "--map", str(town), "--out", str(tmp_path / "d"), "--samples", "40",
                  "--workers", "1"]) == 0
     assert "train 27 samples" in capsys.readouterr().out
+
+
+def test_an_option_of_several_values_keeps_every_one() -> None:
+    """``--model a=x --model b=y`` and ``--model a=x b=y`` give both models (argparse's plain ``nargs="+"``
+    keeps only the last flag's values: a closed-loop comparison silently lost all its models but one)."""
+    from tridentnet.cli import resolve
+
+    _, values = resolve(("drive-model",), ["--data", "d", "--out", "o", "--model", "a=1", "--model", "b=2", "c=3",
+                                           "--open-loop", "a=e.json", "--open-loop", "b=f.json"])
+    assert values["model"] == ["a=1", "b=2", "c=3"] and values["open_loop"] == ["a=e.json", "b=f.json"]
+    _, values = resolve(("drive-model",), ["--data", "d", "--out", "o"])
+    assert values["model"] is None
+    _, values = resolve(("experiment", "robustness"), ["--data", "d", "--out", "o", "--model", "a=1", "b=2"])
+    assert values["model"] == ["a=1", "b=2"]

@@ -255,6 +255,8 @@ def build_parser(words: tuple[str, ...]) -> tuple[Any, Callable[..., Any]]:
             kwargs.update(action="store_true")
         else:
             kwargs.update(nargs="+" if param in lists else None, type=str)
+            if param in lists and param not in positional:  # --model a b, or --model a --model b: both kept
+                kwargs.update(action="extend")
             if param not in positional:
                 kwargs.update(required=required, default=None if required else default)
         parser.add_argument(param if param in positional else f"--{param}", **kwargs)
