@@ -50,6 +50,34 @@ def test_train_writes_checkpoints_logs_and_weights(trained: Path) -> None:
     assert (trained / "model.safetensors").stat().st_size > 40e6
     summary = json.loads((trained / "summary.json").read_text())
     assert summary["model"] == "TridentNetV2-STPF" and "val/ade_full" in summary["val"]
+    # model.safetensors holds what best.ckpt holds (the epoch evaluate reports), not the last epoch's weights
+    from safetensors.torch import load_file
+
+    from tridentnet.training.module import read_checkpoint
+
+    weights = load_file(trained / "model.safetensors")
+    best = read_checkpoint(trained / "checkpoints" / "best.ckpt")["state_dict"]
+    assert all(torch.equal(weights[k], best[f"net.{k}"]) for k in weights)
+
+
+def test_load_best_puts_the_best_checkpoint_into_the_network(trained: Path) -> None:
+    """Independent of which epoch was best in the run above: the first epoch's checkpoint, loaded into the
+    last epoch's network, gives the first epoch's weights back (and the two epochs differ)."""
+    from tridentnet.training.module import read_checkpoint
+    from tridentnet.training.train import load_best
+
+    first = read_checkpoint(trained / "checkpoints" / "epoch000.ckpt")["state_dict"]
+    last = read_checkpoint(trained / "checkpoints" / "epoch001.ckpt")["state_dict"]
+    net = build_model_of(trained / "checkpoints" / "epoch001.ckpt")
+    assert any(not torch.equal(first[k], last[k]) for k in first if k.startswith("net."))
+    load_best(net, trained / "checkpoints" / "epoch000.ckpt")
+    assert all(torch.equal(v, first[f"net.{k}"]) for k, v in net.state_dict().items())
+
+
+def build_model_of(checkpoint: Path) -> torch.nn.Module:
+    from tridentnet.training.module import load_checkpoint
+
+    return load_checkpoint(checkpoint).net
 
 
 def test_resume_continues_from_a_checkpoint(trained: Path, fixture_dataset: Path, shared_cache: Path,

@@ -297,7 +297,7 @@ def _check_same_run(resume: Path, hparams: dict[str, Any], model: ModelConfig, o
 def train(data: str | Path, out: str | Path, model: ModelConfig, optim: OptimConfig | None, config: TrainConfig, *,
           loader: LoaderConfig | None = None, cache_dir: str | Path | None = None, resume: str | Path | None = None,
           extra_callbacks: list[Any] | None = None, augment: AugmentConfig | None = None) -> dict[str, Any]:
-    """Train and return a summary (best checkpoint, its val metrics).
+    """Train and return a summary (the best checkpoint, the last epoch's validation metrics).
 
     ``optim`` and ``augment`` None: those of the recipe the model config was made from (``model.recipe``), as
     the CLI trains it; the authors' (no clip, no augmentation) for a custom config. An ``OptimConfig()`` passed
@@ -367,6 +367,15 @@ def _fit(trainer: L.Trainer, module: TrajectoryModule, datamodule: TrajectoryDat
                 callback.ctrl_c.restore()
 
 
+def load_best(net: torch.nn.Module, best: str | Path) -> None:
+    """The weights of checkpoint ``best`` into ``net`` (a run's ``model.safetensors`` holds its best epoch, as
+    ``best.ckpt`` does); nothing where there is no best checkpoint (a run without validation)."""
+    if not best:
+        return
+    state = read_checkpoint(best)["state_dict"]
+    net.load_state_dict({k.removeprefix("net."): v for k, v in state.items() if k.startswith("net.")})
+
+
 def _train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config: TrainConfig,
            loader: LoaderConfig | None, cache_dir: Path | None, resume: Path | None,
            extra_callbacks: list[Any] | None, augment: AugmentConfig) -> dict[str, Any]:
@@ -406,7 +415,8 @@ def _train(data: Path, out: Path, model: ModelConfig, optim: OptimConfig, config
     best = trainer.checkpoint_callbacks[1]
     summary["best_checkpoint"] = getattr(best, "best_model_path", "")
     summary["val"] = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
-    if trainer.is_global_zero:
+    if trainer.is_global_zero:  # the weights best.ckpt holds: what evaluate reports, not the last epoch's
+        load_best(module.net, summary["best_checkpoint"])
         save_model(module.net, out / "model.safetensors", loader=to_dict(loader_config), force=True)
         write_json(out / "summary.json", summary, force=True, what="the run summary", allow_nan=True)
     return summary
