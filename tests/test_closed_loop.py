@@ -149,6 +149,30 @@ def test_drive_model_command_writes_its_report_and_pictures(town_data: tuple[Pat
         assert getattr(gif, "n_frames", 1) > 5  # an animated GIF's frame count
 
 
+
+def test_the_raster_baseline_drives_beside_a_graph_model(town_data: tuple[Path, Path], model_file: Path,
+                                                         tmp_path: Path) -> None:
+    """Two models in one command (each ``--model`` flag kept), the raster baseline among them: the online inputs
+    draw its route raster at every step, so it drives like any other policy."""
+    import torch
+
+    from tridentnet.models import ModelConfig, build_model
+    from tridentnet.models.io import save_model
+
+    town, data = town_data
+    raster = tmp_path / "raster.safetensors"
+    torch.manual_seed(0)
+    save_model(build_model(ModelConfig(model="tridentnet")), raster)
+    out = tmp_path / "cl"
+    assert main(["drive-model", "--data", str(data), "--map", str(town), "--drives", "1", "--out", str(out),
+                 "--model", f"stpf={model_file}", "--model", f"raster={raster}", "--baselines", "none",
+                 "--selection", "drivable", "--backend", "eager", "--precision", "fp32"]) == 0
+    report = json.loads((out / "closed-loop.json").read_text())
+    assert set(report["policies"]) == {"stpf (drivable)", "raster (drivable)"}
+    drive = report["policies"]["raster (drivable)"]["drives"][0]
+    assert drive["ended"] in ("arrived", "timeout", "off the drivable area", "no route from here")
+    assert report["fast_paths"] == {"stpf": "fp32/eager", "raster": "fp32/eager"}
+
 def test_bad_input_is_one_line(town_data: tuple[Path, Path], tmp_path: Path,
                                capsys: pytest.CaptureFixture[str]) -> None:
     """A model of another geometry, a data set with no drives in the split, a semantic map of another place,

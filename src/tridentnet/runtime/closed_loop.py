@@ -280,15 +280,34 @@ def model_policy(model: Model, selection: str, sample: SampleConfig | None = Non
         check_same(model.config.geometry, Geometry(traversed=sample.traversed, planned=sample.planned,
                                                    crop_size=sample.crop_size), model_name=model.config.name,
                    other_name="the data set's samples", fields=("traversed", "planned", "crop_size"))
-    def policy(obs: Observation) -> np.ndarray:
-        pred = model.predict(obs.sample)
+    return ModelPolicy(model, selection)
+
+
+@dataclass(frozen=True)
+class ModelPolicy:
+    """A trained model steering: its mode that ``selection`` picks, as waypoints in the ego frame."""
+
+    model: Model
+    selection: str
+
+    @property
+    def reads_raster(self) -> bool:
+        return self.model.net.plan_key == "raster"
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        pred = self.model.predict(obs.sample)
         assert not isinstance(pred, list)
         means = torch.from_numpy(pred.modes)[None]
         probs = torch.from_numpy(pred.probabilities)[None]
         semantic = torch.from_numpy(np.asarray(obs.sample.semantic, np.uint8))[None]
-        chosen = int(select_modes(means, probs, semantic, model.config.resolution, selection)[0])
+        chosen = int(select_modes(means, probs, semantic, self.model.config.resolution, self.selection)[0])
         return np.asarray(pred.modes[chosen], np.float64)
-    return policy
+
+
+def reads_raster(policy: Policy) -> bool:
+    """Whether ``policy`` reads the route raster (the raster baseline's), which the online inputs then draw at
+    every step."""
+    return isinstance(policy, ModelPolicy) and policy.reads_raster
 
 
 PROGRESS_RADIUS_M = 10.0  # a position counts as progress along the expert's path this near it
@@ -331,7 +350,8 @@ def drive(policy: Policy, road_map: RoadMap, world: World, route: Route, expert:
     tangent = expert.path[min(8, len(expert.path) - 1)] - expert.path[0]
     state = CarState(float(expert.path[0, 0]), float(expert.path[0, 1]), math.atan2(tangent[1], tangent[0]),
                      float(start.speed[0]))
-    online = OnlineGenerator(None, road_map, semantic or world, route=route, config=OnlineConfig(sample=sample))
+    online = OnlineGenerator(None, road_map, semantic or world, route=route, config=OnlineConfig(sample=sample),
+                             rasters=reads_raster(policy))
     sensors = Sensors(config.drive, np.random.default_rng(seed + 7919), dt)
     tree = cKDTree(expert.path)
     total = float(expert.path_s[-1])

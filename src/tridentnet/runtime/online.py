@@ -62,12 +62,14 @@ class OnlineGenerator:
 
     def __init__(self, model: Model | None, road_map: RoadMap, semantic: SemanticSource, *,
                  route: Route | None = None, destination: int | tuple[float, float] | None = None,
-                 start: int | tuple[float, float] | None = None, config: OnlineConfig | None = None) -> None:
-        """``model`` None: the inputs alone (``inputs``), for a policy that is not a model (closed loop)."""
+                 start: int | tuple[float, float] | None = None, config: OnlineConfig | None = None,
+                 rasters: bool = False) -> None:
+        """``model`` None: the inputs alone (``inputs``), for a policy that is not a model (closed loop);
+        ``rasters``: draw the raster plan into them even so (a policy that runs the raster baseline itself)."""
         self.model, self.map, self.semantic = model, road_map, semantic
         self.config = config or OnlineConfig()
         sample = self.config.sample
-        raster = model is not None and model.net.plan_key == "raster"
+        raster = rasters or (model is not None and model.net.plan_key == "raster")
         if model is not None:
             check_same(model.config.geometry, Geometry(traversed=sample.traversed, planned=sample.planned,
                                                        crop_size=sample.crop_size, raster_size=sample.raster_size,
