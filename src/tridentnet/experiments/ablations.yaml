@@ -5,7 +5,8 @@
 data: intersection
 seeds: 1
 models:
-  tridentnet-true-heading: {model: tridentnet, data: intersection-headings}
+  tridentnet-true-heading: {model: tridentnet, data: intersection-headings, cvae: {fusion_norm: false},
+                            loss: {residual_clip: 3.0}}   # the raster's own recipe, as in Table 2
   stpf-plan-only: {model: tridentnet_v2, variant: stpf, inputs: plan}
   stpf-map-only: {model: tridentnet_v2, variant: stpf, inputs: map}
   stpf-gps-course: {model: tridentnet_v2, variant: stpf, data: intersection-headings}
