@@ -82,7 +82,14 @@ def test_compiled_paths_match_the_eager_model(net, precision: str, backend: str,
     # plain compile may take Inductor's cached kernels (keyed by the graph and torch's version: ~40 s saved)
     with cast(Any, torch.compiler.config).patch(force_disable_caches=backend == "autotune"):  # set at import
         got = fast(batch["semantic"], batch["plan"])
-    np.testing.assert_allclose(got.means.numpy(), want.means.numpy(), atol=metres)
+    # a compiled path may differ from float32 by its precision's own rounding (bfloat16 encoders: 0.6 m here on an
+    # AVX512-BF16 EPYC, 0.2 m on a Sapphire Rapids Xeon), measured by the uncompiled path of that precision, plus
+    # ``metres``; a miscompile (tens of metres) fails either way
+    rounding = 0.0
+    if precision != "fp32":
+        plain = FastGenerator(big, precision=precision, backend="eager")(batch["semantic"], batch["plan"])
+        rounding = float((plain.means - want.means).abs().max())
+    np.testing.assert_allclose(got.means.numpy(), want.means.numpy(), atol=metres + rounding)
     assert "AUTOTUNE" not in capfd.readouterr().err
 
 
