@@ -26,8 +26,14 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=10)
     parser.add_argument("--calls", type=int, default=20)
     args = parser.parse_args()
-    files = sorted((args.data / "test").glob("*/graphs/*.json"))[:: 7][:args.calls]
-    samples = [tridentnet.read_sample(f) for f in files]
+    samples = []
+    for f in sorted((args.data / "test").glob("*/graphs/*.json"))[::7]:
+        try:
+            samples.append(tridentnet.read_sample(f))
+        except tridentnet.TridentError:  # a context frame (poses for the targets), not a sample
+            continue
+        if len(samples) == args.calls:
+            break
     auto = tridentnet.load(args.model)
     eager = tridentnet.load(args.model, backend="eager", precision="fp32")
     models = {f"auto ({auto.precision}/{auto.backend})": auto, "eager fp32": eager}
