@@ -220,7 +220,6 @@ def cmd_bench(*, quick: bool = False, json: str | None = None, device: str = "cp
         write_json(Path(json), result, force=force, what="--json")
 
 
-@command()
 def _drive_model_choices(baselines: str, selection: str, model: list[str] | None
                          ) -> tuple[list[str], list[str], dict[str, str]]:
     """drive-model's baselines, selection rules and NAME=CHECKPOINT models, each checked."""
@@ -266,6 +265,7 @@ def _write_worst(folder: Path, report: dict[str, Any], results: dict[str, Any], 
         image.save(folder / f"worst-{name.replace(' ', '-').replace('(', '').replace(')', '')}.png", optimize=True)
 
 
+@command()
 def cmd_drive_model(*, data: str, out: str, map: str = "helsinki", model: list[str] | None = None,
                     baselines: str = "expert,follow-plan,road-centre,constant-curvature",
                     selection: str = "prior,drivable", drives: int | None = 20, split: str = "test",
